@@ -1,0 +1,38 @@
+# One command each: the venv is created on first use (Python >= 3.12 found by tools/find_python.sh)
+# and re-synced only when pyproject.toml changes.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+MPIRUN := $(VENV)/bin/mpirun
+STAMP  := $(VENV)/.installed
+OUT    ?= out
+
+.PHONY: demo test test-serial test-mpi bench lint format clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $$(tools/find_python.sh) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m workbench demo --out $(OUT)/demo
+
+test: test-serial test-mpi
+
+test-serial: $(STAMP)
+	$(PY) -m pytest -q tests
+
+test-mpi: $(STAMP)
+	$(MPIRUN) -n 2 $(PY) -m pytest -q -m mpi tests -p no:cacheprovider
+
+bench: $(STAMP)
+	$(PY) -m benchmarks
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check . && $(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format . && $(VENV)/bin/ruff check --fix .
+
+clean:
+	rm -rf $(OUT) .pytest_cache
