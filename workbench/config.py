@@ -49,7 +49,9 @@ def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> di
             if not isinstance(node, dict) or part not in node:
                 where = ".".join(parts[:i]) or "<top level>"
                 known = sorted(node) if isinstance(node, dict) else []
-                raise SettingsError(f"unknown setting {dotted!r}: no {part!r} in {where}; known: {known}")
+                raise SettingsError(
+                    f"unknown setting {dotted!r}: no {part!r} in {where}; known: {known}"
+                )
             if i == len(parts) - 1:
                 node[part] = value
             else:

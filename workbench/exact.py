@@ -86,6 +86,8 @@ def membrane_balloon_pressure(stretch, thickness: float, radius: float, mu: floa
     return 2.0 * mu * (thickness / radius) * (1.0 / lam - 1.0 / lam**7)
 
 
-def spherical_shell_buckling_pressure(young: float, poisson: float, thickness: float, radius: float):
+def spherical_shell_buckling_pressure(
+    young: float, poisson: float, thickness: float, radius: float
+):
     """Classical buckling pressure of a complete elastic sphere, 2E/sqrt(3(1-nu^2)) (t/R)^2."""
     return 2.0 * young / math.sqrt(3.0 * (1.0 - poisson**2)) * (thickness / radius) ** 2

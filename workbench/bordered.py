@@ -1,0 +1,255 @@
+"""The bordered (u, p) system: one AIJ matrix and one SNES for a field plus a global multiplier.
+
+Layout: the DOLFINx space's dofs keep their global numbers 0..N-1 (contiguous by rank); the
+cavity pressure p is the extra unknown N, owned by the last rank. The matrix
+
+    [[K - p V'',  -V'  ],
+     [ g_V k V'^T, g_p ]]
+
+is assembled directly into a preallocated MPIAIJ matrix (K's pattern, one dense column, one dense
+row, a stored (p, p) entry): DOLFINx assembles K through a local-to-global map with unrolled
+indices, the border is added with global indices. The pattern never changes, so MUMPS reuses its
+symbolic factorisation across Newton iterations and load steps. (MatNest -> AIJ conversion crashes
+in this PETSc build, which is why the matrix is assembled directly.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from dolfinx import cpp as _cpp
+from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from workbench.petsc_options import apply_options, unique_prefix
+
+DEFAULT_SNES_OPTIONS = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "bt",
+    "snes_rtol": 1e-10,
+    "snes_stol": 0.0,
+    "snes_max_it": 25,
+    "snes_error_if_not_converged": False,
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+    "mat_mumps_icntl_14": 200,
+    "mat_mumps_icntl_24": 1,
+}
+
+
+@dataclass
+class SolverTimings:
+    """Accumulated wall time (s) of the parts of the Newton solves."""
+
+    residual: float = 0.0
+    jacobian: float = 0.0
+    linear_solve: float = 0.0
+    iterations: int = 0
+    solves: int = 0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one nonlinear solve."""
+
+    converged: bool
+    reason: str
+    iterations: int
+    residual_norm: float
+    extra: dict = field(default_factory=dict)
+
+
+class BorderedSystem:
+    """Field dofs of ``space`` plus one global scalar, solved with PETSc SNES.
+
+    Args:
+        comm: Communicator of the mesh.
+        space: The (possibly mixed) function space of the field unknown.
+        jacobian_form: Compiled bilinear form of the field block (K - p V'').
+        bcs: Homogeneous Dirichlet conditions on the field.
+        name: Used in the options prefix.
+        snes_options: Scene-level PETSc options (override the defaults).
+    """
+
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        space: fem.FunctionSpace,
+        jacobian_form: fem.Form,
+        bcs: list[fem.DirichletBC],
+        name: str = "cavity",
+        snes_options: dict | None = None,
+    ):
+        self.comm = comm
+        self.space = space
+        self.jacobian_form = jacobian_form
+        self.bcs = bcs
+        imap = space.dofmap.index_map
+        bs = space.dofmap.index_map_bs
+        self.n_owned = imap.size_local * bs
+        self.n_global = imap.size_global * bs
+        self.owner = comm.size - 1
+        self.owns_multiplier = comm.rank == self.owner
+        self.row_start = imap.local_range[0] * bs
+        n_local = self.n_owned + (1 if self.owns_multiplier else 0)
+        N = self.n_global
+
+        # Local (owned + ghost, unrolled) -> global map, as DOLFINx assembles with it.
+        local_blocks = imap.local_to_global(
+            np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+        )
+        l2g = (bs * local_blocks[:, None] + np.arange(bs)[None, :]).ravel().astype(PETSc.IntType)
+        self._lgmap = PETSc.LGMap().create(l2g, bsize=1, comm=comm)
+
+        # Owned Dirichlet rows (local indices, unrolled), for zeroing and the unit diagonal.
+        bc_local = np.unique(
+            np.concatenate([bc.dof_indices()[0] for bc in bcs]) if bcs else np.zeros(0, np.int32)
+        )
+        self.bc_owned = bc_local[bc_local < self.n_owned].astype(np.int32)
+
+        # Sparsity: K's pattern (from DOLFINx) + border column + dense border row.
+        # (create_matrix only preallocates; one assembly stores the pattern's entries, zeros too.)
+        K0 = fem_petsc.assemble_matrix(jacobian_form)
+        K0.assemble()
+        indptr, cols, _ = K0.getValuesCSR()
+        K0.destroy()
+        row_nnz = np.diff(indptr)
+        new_indptr = np.zeros(n_local + 1, dtype=PETSc.IntType)
+        new_indptr[1 : self.n_owned + 1] = np.cumsum(row_nnz + 1)
+        new_cols = np.empty(
+            new_indptr[self.n_owned] + (N + 1 if self.owns_multiplier else 0), PETSc.IntType
+        )
+        # Each K row keeps its columns (sorted) and gets column N appended (N is the largest).
+        pos = new_indptr[:-1][: self.n_owned]
+        ranks_in_row = np.arange(len(cols)) - np.repeat(indptr[:-1], row_nnz)
+        new_cols[np.repeat(pos, row_nnz) + ranks_in_row] = cols
+        new_cols[pos + row_nnz] = N
+        if self.owns_multiplier:
+            new_indptr[-1] = new_indptr[self.n_owned] + N + 1
+            new_cols[new_indptr[self.n_owned] :] = np.arange(N + 1)
+        A = PETSc.Mat().createAIJ(((n_local, N + 1), (n_local, N + 1)), comm=comm)
+        A.setPreallocationCSR((new_indptr, new_cols))
+        A.setLGMap(self._lgmap, self._lgmap)
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        A.setOption(PETSc.Mat.Option.KEEP_NONZERO_PATTERN, True)
+        self.A = A
+        self.x = A.createVecRight()
+        self.F = A.createVecLeft()
+        self._gather_counts = comm.allgather(self.n_owned)
+
+        self.prefix = unique_prefix(name)
+        self.options = apply_options(self.prefix, DEFAULT_SNES_OPTIONS, snes_options)
+        snes = PETSc.SNES().create(comm)
+        snes.setOptionsPrefix(self.prefix)
+        snes.setFunction(self._residual_callback, self.F)
+        snes.setJacobian(self._jacobian_callback, self.A, self.A)
+        snes.setFromOptions()
+        snes.getKSP().setFromOptions()
+        self.snes = snes
+        self.timings = SolverTimings()
+
+        # Set by the owner of the physics (see workbench.problem.CavityProblem.attach).
+        self.evaluate_residual: Callable[[PETSc.Vec], None] | None = None
+        self.evaluate_jacobian: Callable[[PETSc.Mat], None] | None = None
+        self.update_state: Callable[[PETSc.Vec], None] | None = None
+
+    # -- helpers used by the physics --------------------------------------------------------
+
+    def gather_to_owner(self, owned_values: np.ndarray) -> np.ndarray | None:
+        """All owned field values in global order on the multiplier's rank (None elsewhere)."""
+        recv = None
+        if self.owns_multiplier:
+            recv = np.empty(self.n_global, dtype=owned_values.dtype)
+        self.comm.Gatherv(
+            np.ascontiguousarray(owned_values), [recv, self._gather_counts], root=self.owner
+        )
+        return recv
+
+    def multiplier(self, vec: PETSc.Vec) -> float:
+        """The global scalar stored in a bordered vector (collective)."""
+        value = vec.getArray(readonly=True)[self.n_owned] if self.owns_multiplier else None
+        return float(self.comm.bcast(value, root=self.owner))
+
+    def add_border(self, A: PETSc.Mat, column: np.ndarray, row: np.ndarray | None, corner: float):
+        """Add the border: A[i, N] += column[i] (owned rows), A[N, :N] += row, A[N, N] += corner."""
+        N = self.n_global
+        rows = np.arange(self.row_start, self.row_start + self.n_owned, dtype=PETSc.IntType)
+        A.setValues(rows, [N], column.reshape(-1, 1), addv=PETSc.InsertMode.ADD_VALUES)
+        if self.owns_multiplier:
+            A.setValues(
+                [N],
+                np.arange(N, dtype=PETSc.IntType),
+                row.reshape(1, -1),
+                addv=PETSc.InsertMode.ADD_VALUES,
+            )
+            A.setValue(N, N, corner, addv=PETSc.InsertMode.ADD_VALUES)
+
+    def assemble_field_block(self, A: PETSc.Mat, constants, coefficients) -> None:
+        """Assemble K into A through the unrolled local-to-global map; unit diagonal on BCs."""
+        _cpp.fem.petsc.assemble_matrix(
+            A,
+            self.jacobian_form._cpp_object,
+            constants,
+            coefficients,
+            [bc._cpp_object for bc in self.bcs],
+            True,
+        )
+        # Dirichlet rows and columns were zeroed by the assembler: put 1 on their diagonal.
+        for i in self.bc_owned + self.row_start:
+            A.setValue(int(i), int(i), 1.0, addv=PETSc.InsertMode.ADD_VALUES)
+
+    # -- SNES callbacks ---------------------------------------------------------------------
+
+    def _residual_callback(self, snes, x, F):
+        t0 = time.perf_counter()
+        self.update_state(x)
+        self.evaluate_residual(F)
+        self.timings.residual += time.perf_counter() - t0
+
+    def _jacobian_callback(self, snes, x, J, P):
+        t0 = time.perf_counter()
+        self.update_state(x)
+        P.zeroEntries()
+        self.evaluate_jacobian(P)
+        P.assemble()
+        self.timings.jacobian += time.perf_counter() - t0
+
+    def solve(self) -> SolveResult:
+        """Run SNES from the current contents of :attr:`x` (the initial guess)."""
+        t0 = time.perf_counter()
+        r0, j0 = self.timings.residual, self.timings.jacobian
+        self.snes.solve(None, self.x)
+        elapsed = time.perf_counter() - t0
+        self.timings.linear_solve += (
+            elapsed - (self.timings.residual - r0) - (self.timings.jacobian - j0)
+        )
+        reason = self.snes.getConvergedReason()
+        its = self.snes.getIterationNumber()
+        self.timings.iterations += its
+        self.timings.solves += 1
+        fnorm = self.snes.getFunctionNorm()
+        name = _REASONS.get(reason, str(reason))
+        converged = reason > 0 and np.isfinite(fnorm)
+        self.update_state(self.x)
+        return SolveResult(converged, name, its, float(fnorm))
+
+    def destroy(self) -> None:
+        """Free the PETSc objects."""
+        for obj in (self.snes, self.A, self.x, self.F):
+            obj.destroy()
+
+
+_REASONS = {
+    getattr(PETSc.SNES.ConvergedReason, k): k
+    for k in dir(PETSc.SNES.ConvergedReason)
+    if not k.startswith("_")
+}

@@ -1,0 +1,87 @@
+"""Hyperelastic materials as small dataclasses with a ``strain_energy``.
+
+Parameters may be floats or ``dolfinx.fem.Constant``; :meth:`NeoHookean.on` turns them into
+Constants on a mesh so that a sweep can change them without recompiling forms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import ufl
+from dolfinx import fem
+
+from workbench.config import SettingsError, check_keys, check_range
+
+
+@dataclass
+class NeoHookean:
+    """Compressible neo-Hookean solid with an isochoric/volumetric split.
+
+    W(C) = mu/2 (J^(-2/3) tr C - 3) + kappa/2 (J - 1)^2, J = sqrt(det C).
+
+    Attributes:
+        mu: Shear modulus (MPa); Smooth-Sil 950: mu = 2 C1 = 0.68 MPa.
+        kappa: Bulk modulus (MPa). kappa/mu >= 1e3 is nearly incompressible (use the mixed
+            formulation there, see :mod:`workbench.problem`).
+        density: Mass density (t/mm^3), for dynamics and the mass report.
+    """
+
+    mu: float | fem.Constant = 0.68
+    kappa: float | fem.Constant = 680.0
+    density: float = 1.24e-9
+
+    @classmethod
+    def from_dict(cls, d: dict, name: str = "material") -> NeoHookean:
+        """Build from a settings table ``{mu, kappa | kappa_over_mu, density}``."""
+        check_keys(name, d, ["model", "mu", "kappa", "kappa_over_mu", "density"])
+        if d.get("model", "neo_hookean") != "neo_hookean":
+            raise SettingsError(f"{name}.model = {d['model']!r} is not one of ['neo_hookean']")
+        mu = check_range(f"{name}.mu", d.get("mu", 0.68), 0.0, None, low_open=True)
+        if "kappa" in d and "kappa_over_mu" in d:
+            raise SettingsError(f"give {name}.kappa or {name}.kappa_over_mu, not both")
+        if "kappa_over_mu" in d:
+            ratio = check_range(
+                f"{name}.kappa_over_mu", d["kappa_over_mu"], 0.0, None, low_open=True
+            )
+            kappa = ratio * mu
+        else:
+            kappa = check_range(
+                f"{name}.kappa", d.get("kappa", 1000 * mu), 0.0, None, low_open=True
+            )
+        density = check_range(f"{name}.density", d.get("density", 1.24e-9), 0.0, None)
+        return cls(mu=mu, kappa=kappa, density=density)
+
+    def on(self, mesh) -> NeoHookean:
+        """A copy whose moduli are ``fem.Constant`` on ``mesh`` (idempotent)."""
+
+        def const(value):
+            return value if isinstance(value, fem.Constant) else fem.Constant(mesh, float(value))
+
+        return replace(self, mu=const(self.mu), kappa=const(self.kappa))
+
+    def isochoric_energy(self, C):
+        """W_iso = mu/2 (J^(-2/3) tr C - 3)."""
+        J = ufl.sqrt(ufl.det(C))
+        return 0.5 * self.mu * (J ** (-2.0 / 3.0) * ufl.tr(C) - 3.0)
+
+    def volumetric_energy(self, J):
+        """U(J) = kappa/2 (J - 1)^2."""
+        return 0.5 * self.kappa * (J - 1.0) ** 2
+
+    def strain_energy(self, C):
+        """Total strain energy density W(C) (MPa = mJ/mm^3)."""
+        return self.isochoric_energy(C) + self.volumetric_energy(ufl.sqrt(ufl.det(C)))
+
+    def mixed_energy(self, C, solid_pressure):
+        """Perturbed-Lagrangian energy for a u-p formulation.
+
+        W = W_iso(C) + p_s (J - 1) - p_s^2 / (2 kappa); stationarity in p_s gives
+        p_s = kappa (J - 1), and kappa -> inf gives exact incompressibility.
+        """
+        J = ufl.sqrt(ufl.det(C))
+        return (
+            self.isochoric_energy(C)
+            + solid_pressure * (J - 1.0)
+            - solid_pressure**2 / (2.0 * self.kappa)
+        )

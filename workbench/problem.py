@@ -1,0 +1,278 @@
+"""A hyperelastic body around an air cavity, solved monolithically for (u, [p_s], p).
+
+The unknowns are the displacement u (P2, or P2-P1 Taylor-Hood with a solid pressure p_s for the
+mixed formulation) and the cavity pressure p, one global scalar. With Pi_s the strain energy of the
+(symmetric part of the) body and V(u) the cavity volume (:mod:`workbench.cavity`), the equations
+are
+
+    dPi_s/du . v - p dV/du . v = 0      for all v (p does work on the cavity wall),
+    g(V(u), p) = 0                       the loading device's equation.
+
+Newton's Jacobian is the bordered matrix of :mod:`workbench.bordered`; the field block
+K - p V'' contains the follower-load stiffness exactly (``ufl.derivative`` of the Nanson volume).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import basix.ufl
+import numpy as np
+import ufl
+from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from workbench.bordered import BorderedSystem, SolveResult
+from workbench.cavity import cavity_volume_form
+from workbench.config import SettingsError, check_choice, check_keys
+from workbench.materials import NeoHookean
+
+DEFAULT_JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0"]}
+
+
+@dataclass
+class Formulation:
+    """Discretisation choices.
+
+    Attributes:
+        kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (P_k-P_{k-1} u-p_s).
+        degree: Displacement degree k (1 or 2).
+        quadrature_degree: Volume quadrature degree (default 2k); the automatic degree of
+            J^(-2/3) on curved cells explodes, so it is always set explicitly.
+        surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
+    """
+
+    kind: str = "mixed"
+    degree: int = 2
+    quadrature_degree: int | None = None
+    surface_quadrature_degree: int | None = None
+
+    def __post_init__(self):
+        check_choice("formulation.kind", self.kind, ("displacement", "mixed"))
+        check_choice("formulation.degree", self.degree, (1, 2))
+        if self.kind == "mixed" and self.degree < 2:
+            raise SettingsError(
+                "formulation.degree must be 2 for kind = 'mixed' (Taylor-Hood P2-P1)"
+            )
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Formulation:
+        check_keys(
+            "formulation", d, ["kind", "degree", "quadrature_degree", "surface_quadrature_degree"]
+        )
+        return cls(**d)
+
+    @property
+    def volume_degree(self) -> int:
+        return self.quadrature_degree or 2 * self.degree
+
+    @property
+    def surface_degree(self) -> int:
+        return self.surface_quadrature_degree or 2 * self.degree + 2
+
+
+class CavityProblem:
+    """Equilibrium of a hyperelastic body loaded through one air cavity.
+
+    Args:
+        comm: Communicator of ``mesh``.
+        mesh: The body (curved cells allowed).
+        facet_tags: Facet markers of ``mesh``.
+        material: Hyperelastic material (floats become ``fem.Constant``).
+        wetted_tags: Facet tags of the surface the air wets.
+        dirichlet: ``[(facet_tag, components), ...]``: those displacement components are zero on
+            those facets (symmetry planes: the normal component; clamp: all three).
+        control: The loading device (:mod:`workbench.cavity`); can be swapped later.
+        formulation: Discretisation.
+        wall_volume: Constant contribution of rigid walls to the model's cavity volume (mm^3).
+        symmetry_factor: Device volume / model volume (octant: 8, half: 2).
+        snes_options: Scene-level PETSc options for this solver.
+        jit_options: Form-compiler JIT options.
+        name: Label used in the PETSc options prefix.
+    """
+
+    def __init__(
+        self,
+        comm: MPI.Comm,
+        mesh,
+        facet_tags,
+        material: NeoHookean,
+        wetted_tags: list[int],
+        dirichlet: list[tuple[int, list[int]]],
+        control,
+        formulation: Formulation | None = None,
+        wall_volume: float = 0.0,
+        symmetry_factor: float = 1.0,
+        snes_options: dict | None = None,
+        jit_options: dict | None = None,
+        name: str = "cavity",
+    ):
+        self.comm = comm
+        self.mesh = mesh
+        self.formulation = formulation or Formulation()
+        self.material = material.on(mesh)
+        self.control = control
+        self.wall_volume = float(wall_volume)
+        self.symmetry_factor = float(symmetry_factor)
+        fm = self.formulation
+        gdim = mesh.geometry.dim
+        cell = mesh.basix_cell()
+        el_u = basix.ufl.element("Lagrange", cell, fm.degree, shape=(gdim,))
+        if fm.kind == "mixed":
+            el_p = basix.ufl.element("Lagrange", cell, fm.degree - 1)
+            space = fem.functionspace(mesh, basix.ufl.mixed_element([el_u, el_p]))
+            displacement_space = space.sub(0)
+        else:
+            space = fem.functionspace(mesh, el_u)
+            displacement_space = space
+        self.space = space
+        self.state = fem.Function(space, name="state")
+        if fm.kind == "mixed":
+            u, solid_pressure = ufl.split(self.state)
+        else:
+            u, solid_pressure = self.state, None
+        self.u_ufl = u
+        self.pressure = fem.Constant(mesh, 0.0)
+        v = ufl.TestFunction(space)
+        dw = ufl.TrialFunction(space)
+
+        dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": fm.volume_degree})
+        ds = ufl.Measure(
+            "ds",
+            domain=mesh,
+            subdomain_data=facet_tags,
+            metadata={"quadrature_degree": fm.surface_degree},
+        )
+        ds_wetted = ds(tuple(int(t) for t in wetted_tags))
+
+        # Deformation: F = I + grad u, C = F^T F.
+        F = ufl.Identity(gdim) + ufl.grad(u)
+        C = F.T * F
+        # Stored energy Pi_s = \int W dX (mixed: perturbed Lagrangian in p_s).
+        if solid_pressure is None:
+            energy_density = self.material.strain_energy(C)
+        else:
+            energy_density = self.material.mixed_energy(C, solid_pressure)
+        energy = energy_density * dx
+        # Cavity volume of the model part, without the rigid-wall constant.
+        volume = cavity_volume_form(u, ds_wetted)
+        # Residual pieces: dPi_s/du . v and dV/du . v; Jacobian of dPi_s - p dV.
+        d_energy = ufl.derivative(energy, self.state, v)
+        d_volume = ufl.derivative(volume, self.state, v)
+        jacobian = ufl.derivative(d_energy - self.pressure * d_volume, self.state, dw)
+
+        jit = jit_options or DEFAULT_JIT_OPTIONS
+        self._energy = fem.form(energy, jit_options=jit)
+        self._volume = fem.form(volume, jit_options=jit)
+        self._d_energy = fem.form(d_energy, jit_options=jit)
+        self._d_volume = fem.form(d_volume, jit_options=jit)
+        self._jacobian = fem.form(jacobian, jit_options=jit)
+
+        fdim = mesh.topology.dim - 1
+        mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+        self.bcs = []
+        for tag, components in dirichlet:
+            facets = facet_tags.find(int(tag))
+            for c in components:
+                sub = displacement_space.sub(c)
+                dofs = fem.locate_dofs_topological(sub, fdim, facets)
+                self.bcs.append(fem.dirichletbc(PETSc.ScalarType(0.0), dofs, sub))
+
+        self.system = BorderedSystem(comm, space, self._jacobian, self.bcs, name, snes_options)
+        self.system.update_state = self._update_state
+        self.system.evaluate_residual = self._evaluate_residual
+        self.system.evaluate_jacobian = self._evaluate_jacobian
+        self._b = fem_petsc.create_vector(space)
+        self._dv = fem_petsc.create_vector(space)
+        self._cache_key = None
+        self._cache: tuple[np.ndarray, np.ndarray, float] | None = None
+        n = self.system.n_owned
+        self._x_seen = np.full(n + (1 if self.system.owns_multiplier else 0), np.nan)
+
+    # -- state ------------------------------------------------------------------------------
+
+    def _update_state(self, x: PETSc.Vec) -> None:
+        n = self.system.n_owned
+        arr = x.getArray(readonly=True)
+        self.state.x.array[:n] = arr[:n]
+        self.state.x.scatter_forward()
+        self.pressure.value = self.system.multiplier(x)
+
+    def get_state(self) -> np.ndarray:
+        """A copy of this rank's part of the bordered solution vector."""
+        return self.system.x.getArray(readonly=True).copy()
+
+    def set_state(self, values: np.ndarray) -> None:
+        """Set the bordered solution vector (this rank's part) and the fields from it."""
+        self.system.x.setArray(values)
+        self._update_state(self.system.x)
+
+    # -- assembly ---------------------------------------------------------------------------
+
+    def _assemble_vector(self, vec: PETSc.Vec, form: fem.Form) -> np.ndarray:
+        with vec.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(vec, form)
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        arr = vec.getArray(readonly=True)[: self.system.n_owned].copy()
+        arr[self.system.bc_owned] = 0.0
+        return arr
+
+    def _model_volume(self) -> float:
+        local = fem.assemble_scalar(self._volume)
+        return self.comm.allreduce(local, op=MPI.SUM) + self.wall_volume
+
+    def _pieces(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """dPi_s/du, dV/du (owned, BC rows zeroed) and the total volume at the current state."""
+        key = (self.state.x.array.tobytes().__hash__(), float(self.pressure.value))
+        if key != self._cache_key:
+            d_energy = self._assemble_vector(self._b, self._d_energy)
+            d_volume = self._assemble_vector(self._dv, self._d_volume)
+            self._cache = (d_energy, d_volume, self.symmetry_factor * self._model_volume())
+            self._cache_key = key
+        return self._cache
+
+    def _evaluate_residual(self, F: PETSc.Vec) -> None:
+        d_energy, d_volume, volume = self._pieces()
+        p = float(self.pressure.value)
+        arr = F.getArray()
+        n = self.system.n_owned
+        arr[:n] = d_energy - p * d_volume
+        if self.system.owns_multiplier:
+            arr[n] = self.control.residual(volume, p, self.symmetry_factor)
+
+    def _evaluate_jacobian(self, A: PETSc.Mat) -> None:
+        _, d_volume, volume = self._pieces()
+        p = float(self.pressure.value)
+        constants = fem.pack_constants(self._jacobian)
+        coefficients = fem.pack_coefficients(self._jacobian)
+        self.system.assemble_field_block(A, constants, coefficients)
+        g_volume, g_pressure = self.control.partials(volume, p, self.symmetry_factor)
+        full = self.system.gather_to_owner(d_volume)
+        row = None if full is None else g_volume * self.symmetry_factor * full
+        self.system.add_border(A, -d_volume, row, g_pressure)
+
+    # -- quantities of interest -------------------------------------------------------------
+
+    def cavity_volume(self) -> float:
+        """Total cavity volume of the device (mm^3) at the current state."""
+        return self.symmetry_factor * self._model_volume()
+
+    def cavity_pressure(self) -> float:
+        """Gauge cavity pressure (MPa) at the current state."""
+        return float(self.pressure.value)
+
+    def strain_energy(self) -> float:
+        """Stored energy of the whole device (mJ) at the current state."""
+        local = fem.assemble_scalar(self._energy)
+        return self.symmetry_factor * self.comm.allreduce(local, op=MPI.SUM)
+
+    def num_dofs(self) -> int:
+        """Global number of unknowns, the multiplier included."""
+        return self.system.n_global + 1
+
+    def solve(self) -> SolveResult:
+        """Newton (SNES) from the current state for the current control target."""
+        return self.system.solve()
