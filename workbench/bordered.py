@@ -33,7 +33,7 @@ DEFAULT_SNES_OPTIONS = {
     "snes_linesearch_type": "bt",
     "snes_rtol": 1e-10,
     "snes_stol": 0.0,
-    "snes_max_it": 25,
+    "snes_max_it": 15,
     "snes_error_if_not_converged": False,
     "ksp_type": "preonly",
     "pc_type": "lu",

@@ -14,6 +14,8 @@ from petsc4py import PETSc
 
 _USER_OPTIONS: dict[str, str] = {}
 _COUNTER = itertools.count()
+# Solvers that were set up but never run leave their options unused: that is not a typo.
+PETSc.Options()["options_left"] = "0"
 
 
 def set_global_user_options(argv: list[str]) -> None:

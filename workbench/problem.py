@@ -180,7 +180,21 @@ class CavityProblem:
                 dofs = fem.locate_dofs_topological(sub, fdim, facets)
                 self.bcs.append(fem.dirichletbc(PETSc.ScalarType(0.0), dofs, sub))
 
-        self.system = BorderedSystem(comm, space, self._jacobian, self.bcs, name, snes_options)
+        # Absolute residual floor (N): a guess that is already close must not be asked for a
+        # relative decrease below round-off. Scale: mu L^2, L the size of the body.
+        coords = mesh.geometry.x
+        extent = np.array(
+            [
+                comm.allreduce(coords[:, i].max(), op=MPI.MAX)
+                - comm.allreduce(coords[:, i].min(), op=MPI.MIN)
+                for i in range(gdim)
+            ]
+        )
+        mu = float(self.material.mu.value)
+        defaults = {"snes_atol": 1e-11 * mu * float(np.max(extent)) ** 2}
+        self.system = BorderedSystem(
+            comm, space, self._jacobian, self.bcs, name, {**defaults, **(snes_options or {})}
+        )
         self.system.update_state = self._update_state
         self.system.evaluate_residual = self._evaluate_residual
         self.system.evaluate_jacobian = self._evaluate_jacobian

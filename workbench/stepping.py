@@ -133,11 +133,20 @@ class PathFollower:
             self.on_point(pb, point)
 
     def follow(
-        self, targets: list[float] | np.ndarray, path: PathResult | None = None
+        self,
+        targets: list[float] | np.ndarray,
+        path: PathResult | None = None,
+        stop_when: Callable[[], bool] | None = None,
     ) -> PathResult:
         """Step the device's control parameter through ``targets`` (from the current state).
 
         The current state must be an equilibrium for the device's current ``target``.
+
+        Args:
+            targets: Requested control values, in order.
+            path: Append to this path (a new one by default).
+            stop_when: Checked after every converged step; True ends the path with status
+                ``"stopped_by_condition"``.
         """
         pb, s = self.problem, self.settings
         control = pb.control
@@ -146,7 +155,7 @@ class PathFollower:
         c = float(control.target)
         spacing = np.abs(np.diff([c, *targets]))
         max_step = s.max_step or float(np.max(spacing))
-        min_step = s.min_step or 1e-4 * max_step
+        min_step = s.min_step or 1e-3 * max_step
         step = min(max_step, float(spacing[0]) if len(spacing) else max_step)
         history = [(c, pb.get_state())]
         bar = progress(self.comm, len(targets), f"{control.name} control", self.show_progress)
@@ -164,6 +173,10 @@ class PathFollower:
                     self._record(path, control, result.iterations, wall, c == target)
                     if result.iterations <= s.easy_iterations:
                         step = min(max_step, step * s.growth)
+                    if stop_when is not None and stop_when():
+                        path.status = "stopped_by_condition"
+                        bar.close()
+                        return path
                     continue
                 pb.set_state(history[-1][1])
                 control.target = c
@@ -209,47 +222,48 @@ class PathFollower:
             f"step{slope}. This is {hint}"
         )
 
-    def _bridge_gas_jump(self, path: PathResult, gas: GasControl, m_star: float):
-        """Carry the gas cavity across a snap: volume-controlled states up to m(V) = m_star."""
+    def _bridge_gas_jump(self, path: PathResult, gas: GasControl, m_star: float) -> None:
+        """Carry the gas cavity across a snap to the far equilibrium with gas amount ``m_star``.
+
+        The gas amount m(V) = p_abs (V + V_dead) along the volume-controlled path first falls
+        (the fold that stopped gas control) and later rises again; the far equilibrium is where
+        it comes back to ``m_star``. It is bracketed by volume-controlled steps (the usual step
+        control), located by secant/bisection on V, and then solved under gas control.
+        """
         pb = self.problem
         v0, p0 = pb.cavity_volume(), pb.cavity_pressure()
-        info(self.comm, f"  gas jump: m = {m_star:.6g} mJ has no nearby equilibrium; bridging in V")
-        volume = VolumeControl(target=v0)
-        pb.control = volume
-        dv = 0.02 * abs(v0)  # bracketing step in volume
+        info(self.comm, f"  gas: no equilibrium near m = {m_star:.6g} mJ; bridging in volume")
 
-        def mismatch():
+        def mismatch() -> float:
             return gas.value_at(pb.cavity_volume(), pb.cavity_pressure()) - m_star
 
-        lo_v, lo_f = v0, mismatch()
-        hi_v = None
-        state_lo = pb.get_state()
-        for _ in range(200):
-            ok, result, _ = self._solve_at(volume, lo_v + dv, state_lo)
-            if not ok:
-                dv *= 0.5
-                pb.set_state(state_lo)
-                continue
+        volume = VolumeControl(target=v0)
+        pb.control = volume
+        lo = (v0, mismatch(), pb.get_state())
+        bridge = PathFollower(
+            pb, StepSettings(max_step=0.25 * v0, min_step=1e-4 * v0), show_progress=False
+        )
+        states = [lo]
+
+        def crossed() -> bool:
+            states.append((pb.cavity_volume(), mismatch(), pb.get_state()))
+            return states[-1][1] >= 0.0
+
+        leg = bridge.follow([20.0 * v0], stop_when=crossed)
+        if leg.status != "stopped_by_condition":
+            raise RuntimeError(f"gas jump: no far equilibrium up to V = {20 * v0:.4g} mm^3")
+        (v_lo, f_lo, x_lo), (v_hi, f_hi, _) = states[-2], states[-1]
+        for _ in range(40):  # secant steps kept inside the bracket (Illinois-free, safeguarded)
+            v_new = v_lo - f_lo * (v_hi - v_lo) / (f_hi - f_lo)
+            v_new = min(max(v_new, v_lo + 0.02 * (v_hi - v_lo)), v_hi - 0.02 * (v_hi - v_lo))
+            ok, result, _ = self._solve_at(volume, v_new, x_lo)
             f = mismatch()
-            if f >= 0.0:
-                hi_v, hi_f = lo_v + dv, f
-                break
-            lo_v, lo_f, state_lo = lo_v + dv, f, pb.get_state()
-        if hi_v is None:
-            raise RuntimeError("gas jump: no far equilibrium found within 200 volume steps")
-        # Secant/bisection on V for m(V) = m_star.
-        for _ in range(30):
-            v_new = lo_v - lo_f * (hi_v - lo_v) / (hi_f - lo_f)
-            v_new = min(max(v_new, lo_v + 0.05 * (hi_v - lo_v)), hi_v - 0.05 * (hi_v - lo_v))
-            ok, _, _ = self._solve_at(volume, v_new, state_lo)
-            f = mismatch()
-            if abs(f) < 1e-10 * abs(m_star):
+            if abs(f) < 1e-9 * abs(m_star) or not ok:
                 break
             if f < 0:
-                lo_v, lo_f, state_lo = v_new, f, pb.get_state()
+                v_lo, f_lo, x_lo = v_new, f, pb.get_state()
             else:
-                hi_v, hi_f = v_new, f
-        # Back to gas control at the far equilibrium.
+                v_hi, f_hi = v_new, f
         pb.control = gas
         ok, result, wall = self._solve_at(gas, m_star, pb.get_state())
         if not ok:
@@ -262,11 +276,12 @@ class PathFollower:
             "from_pressure": p0,
             "to_volume": pb.cavity_volume(),
             "to_pressure": pb.cavity_pressure(),
+            "bridge_steps": len(leg.points),
         }
         path.events.append(event)
         info(
             self.comm,
             f"  gas jump at m = {m_star:.6g} mJ: V {v0:.6g} -> {event['to_volume']:.6g} mm^3, "
-            f"p {p0:.6g} -> {event['to_pressure']:.6g} MPa",
+            f"p {p0:.6g} -> {event['to_pressure']:.6g} MPa ({len(leg.points)} bridge steps)",
         )
         self._record(path, gas, result.iterations, wall, False)

@@ -48,8 +48,9 @@ class SphereCase:
         volume_ratio: V_max / V0 for volume control.
         pressure_ratio: p_max / P_max(exact) for pressure control.
         dead_volume_ratio: V_dead / V0 for gas control.
-        gas_volume_ratio: The gas amount is stepped up to that of an open system at this V/V0 and
-            the exact pressure there.
+        gas_volume_ratio: The gas amount is stepped up to the largest gas amount of the exact
+            path on V0 .. gas_volume_ratio V0 (with V_dead = 50 V0 the gas can hold the cavity up
+            to V/V0 = 3.69 and the far equilibrium with that gas amount is at V/V0 = 12.85).
     """
 
     inner_radius: float = 1.0
@@ -63,8 +64,8 @@ class SphereCase:
     control: str = "volume"
     volume_ratio: float = 3.5
     pressure_ratio: float = 1.1
-    dead_volume_ratio: float = 20.0
-    gas_volume_ratio: float = 3.5
+    dead_volume_ratio: float = 50.0
+    gas_volume_ratio: float = 14.0
 
     def __post_init__(self):
         check_range("sphere.inner_radius", self.inner_radius, 0.0, low_open=True)
@@ -79,7 +80,7 @@ class SphereCase:
         check_range("sphere.volume_ratio", self.volume_ratio, 1.0, 10.0, low_open=True)
         check_range("sphere.pressure_ratio", self.pressure_ratio, 0.0, 10.0, low_open=True)
         check_range("sphere.dead_volume_ratio", self.dead_volume_ratio, 0.0, 1e6)
-        check_range("sphere.gas_volume_ratio", self.gas_volume_ratio, 1.0, 10.0, low_open=True)
+        check_range("sphere.gas_volume_ratio", self.gas_volume_ratio, 1.0, 30.0, low_open=True)
 
     @property
     def reference_volume(self) -> float:
@@ -133,8 +134,10 @@ def control_targets(case: SphereCase, control) -> np.ndarray:
         return np.linspace(v0, case.volume_ratio * v0, case.steps + 1)[1:]
     if case.control == "pressure":
         return np.linspace(0.0, case.pressure_ratio * case.exact_maximum()[2], case.steps + 1)[1:]
-    v_end = case.gas_volume_ratio * v0
-    m_end = control.value_at(v_end, float(case.exact_pressure(v_end)))
+    # Gas: up to the largest gas amount of the exact open-system path on [V0, V_end], so that a
+    # fold of m(V) (where the gas can no longer hold the cavity) is passed if there is one.
+    volumes = np.linspace(v0, case.gas_volume_ratio * v0, 2000)
+    m_end = float(np.max(control.value_at(volumes, case.exact_pressure(volumes))))
     return np.linspace(control.target, m_end, case.steps + 1)[1:]
 
 

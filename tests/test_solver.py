@@ -1,0 +1,157 @@
+"""The core solver against the exact thick-sphere inflation, and its invariants.
+
+Octant of A = 1, B = 1.1 (mm), mu = 1 MPa; pressure maximum at V/V0 = 2.90, P = 0.11801 mu.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from petsc4py import PETSc
+
+from workbench.cavity import GasControl, VolumeControl
+from workbench.config import SettingsError
+from workbench.exact import thick_sphere_pressure
+from workbench.problem import Formulation
+from workbench.stepping import PathFollower
+from workbench.verify_sphere import SphereCase, build_problem, run_sphere
+
+V0 = 4.0 / 3.0 * math.pi
+
+
+def test_reference_cavity_volume_of_curved_mesh(comm):
+    # Curved P2 octant: the Nanson volume of the undeformed mesh is 4/3 pi A^3 to 1e-5
+    # (measured: 1.4e-5 at h = 0.2, 1.5e-6 at h = 0.1).
+    problem, _ = build_problem(comm, SphereCase(size=0.1))
+    assert problem.cavity_volume() == pytest.approx(V0, rel=1e-5)
+    assert problem.cavity_pressure() == 0.0
+
+
+def test_volume_control_through_pressure_maximum(comm):
+    case = SphereCase(size=0.2, formulation="mixed", kappa_over_mu=1e4, steps=30)
+    r = run_sphere(comm, case, show_progress=False)
+    assert r["status"] == "complete"
+    assert r["volume"][-1] == pytest.approx(3.5 * V0, rel=1e-10)
+    # The path passes the maximum: pressure rises then falls.
+    p = np.array(r["pressure"])
+    assert 0 < np.argmax(p) < len(p) - 1
+    # Error at the step nearest the exact maximum <= 1e-3 (measured 5.6e-5), everywhere <= 2e-3.
+    assert abs(r["error_at_pmax"]) <= 1e-3
+    assert r["max_abs_relative_error"] <= 2e-3
+    # Energy balance: \int p dV (Simpson) equals the stored energy to 1e-4 of its maximum.
+    assert r["energy_balance_error"] <= 1e-4
+    # Every requested step was reached, with few Newton iterations on average.
+    assert sum(r["requested"]) == case.steps + 1
+    assert r["newton_iterations"] <= 4 * case.steps
+
+
+def test_error_decreases_under_refinement(comm):
+    # kappa/mu = 1e6 (mixed) so that the compressibility error (~ mu/kappa) does not mask the
+    # discretisation error. Measured: 7.1e-5 (h = 0.4), 6.5e-6 (h = 0.1).
+    errors = []
+    for h in (0.4, 0.1):
+        case = SphereCase(size=h, formulation="mixed", kappa_over_mu=1e6, steps=10)
+        errors.append(abs(run_sphere(comm, case, show_progress=False)["error_at_pmax"]))
+    assert errors[1] < 0.3 * errors[0]
+    assert errors[1] < 2e-5
+
+
+def test_pressure_control_matches_volume_control_and_stops_at_the_maximum(comm):
+    case = SphereCase(size=0.3, control="pressure", pressure_ratio=1.1, steps=11)
+    r = run_sphere(comm, case, show_progress=False)
+    assert r["status"] == "stopped"
+    assert "pressure limit point" in r["message"]
+    p_max = r["pressure_maximum_exact"]
+    # It stops within 2e-3 of the exact maximum (the mesh's own maximum is ~1e-3 off).
+    assert r["pressure"][-1] == pytest.approx(p_max, rel=2e-3)
+    assert r["pressure"][-1] < p_max * 1.001
+    # The same discrete problem under volume control, at the pressure-controlled volumes,
+    # gives the same pressures to solver tolerance.
+    volumes = np.array(r["volume"])[[3, 6, 9]]
+    problem, _ = build_problem(comm, SphereCase(size=0.3, control="volume"))
+    follower = PathFollower(problem, show_progress=False)
+    path = follower.follow(volumes)
+    got = path.array("pressure")[path.array("requested")]
+    np.testing.assert_allclose(got, np.array(r["pressure"])[[3, 6, 9]], rtol=1e-8)
+
+
+def test_gas_control_follows_then_jumps_where_the_gas_cannot_hold(comm):
+    # Isothermal gas, V_dead = 50 V0. Criterion: along the volume-controlled path the gas amount
+    # m(V) = (p + p_atm)(V + V_dead) has a maximum m* (dm/dV = 0, at V/V0 = 3.69 on the exact
+    # curve). Gas control follows the path up to m*, then jumps to the far equilibrium with the
+    # same m (exact: V/V0 = 12.85).
+    case = SphereCase(size=0.3, control="gas", dead_volume_ratio=50.0, steps=12)
+    r = run_sphere(comm, case, show_progress=False)
+    assert r["status"] == "complete"
+    (jump,) = r["events"]
+    volumes = np.linspace(V0, 20 * V0, 40001)
+    m_exact = (thick_sphere_pressure(volumes, 1.0, 1.1, 1.0) + 0.101325) * (volumes + 50 * V0)
+    i_fold = int(np.argmax(np.diff(m_exact) < 0))
+    m_fold = m_exact[i_fold]
+    assert jump["gas_amount"] == pytest.approx(m_fold, rel=2e-3)
+    assert jump["from_volume"] == pytest.approx(volumes[i_fold], rel=0.05)
+    m_from = (jump["from_pressure"] + 0.101325) * (jump["from_volume"] + 50 * V0)
+    m_to = (jump["to_pressure"] + 0.101325) * (jump["to_volume"] + 50 * V0)
+    # Same gas before and after the jump (solver tolerance), landing where the exact path has it.
+    assert m_to == pytest.approx(jump["gas_amount"], rel=1e-9)
+    assert m_from == pytest.approx(jump["gas_amount"], rel=1e-3)
+    far = i_fold + int(np.argmax(m_exact[i_fold:] >= jump["gas_amount"]))
+    assert jump["to_volume"] == pytest.approx(volumes[far], rel=5e-3)
+    # Before the jump the gas path is on the exact curve.
+    before = np.array(r["volume"]) <= jump["from_volume"]
+    assert np.max(np.abs(np.array(r["relative_error"])[before])) < 5e-3
+
+
+@pytest.mark.parametrize("control", ["volume", "gas"])
+@pytest.mark.parametrize("kind", ["displacement", "mixed"])
+def test_bordered_jacobian_matches_finite_differences(comm, kind, control):
+    # J d = (F(x + e d) - F(x - e d)) / 2e for a random d with zero Dirichlet entries, at an
+    # inflated state with p != 0 (checks K, the load stiffness -p V'' and the border).
+    case = SphereCase(size=0.4, formulation=kind, kappa_over_mu=50.0)
+    problem, _ = build_problem(comm, case)
+    problem.control.target = 1.5 * V0
+    assert problem.solve().converged
+    if control == "gas":  # gas row: [m / (V + V_dead)^2 k V'^T, 1], off equilibrium by 1 %
+        gas = GasControl(target=0.0, dead_volume=5 * V0)
+        gas.target = 1.01 * gas.value_at(problem.cavity_volume(), problem.cavity_pressure())
+        problem.control = gas
+    system = problem.system
+    x0 = problem.get_state()
+    rng = np.random.default_rng(comm.rank)
+    d = rng.standard_normal(x0.shape)
+    d[system.bc_owned] = 0.0
+    eps = 1e-6 * np.max(np.abs(x0[: system.n_owned]))
+    dvec, jd, fp, fm = (system.x.duplicate() for _ in range(4))
+    dvec.setArray(d)
+    system.x.setArray(x0)
+    system._jacobian_callback(None, system.x, system.A, system.A)
+    system.A.mult(dvec, jd)
+    for sign, out in ((1, fp), (-1, fm)):
+        system.x.setArray(x0 + sign * eps * d)
+        system._residual_callback(None, system.x, out)
+    fd = (fp - fm) / (2 * eps)
+    assert (jd - fd).norm() <= 1e-5 * jd.norm()
+    problem.set_state(x0)
+
+
+def test_bad_input_is_named(comm):
+    with pytest.raises(SettingsError, match="sphere.size"):
+        SphereCase(size=-0.1)
+    with pytest.raises(SettingsError, match="sphere.outer_radius"):
+        SphereCase(outer_radius=0.5)
+    with pytest.raises(SettingsError, match="formulation.kind"):
+        Formulation(kind="hybrid")
+    with pytest.raises(SettingsError, match="formulation.degree"):
+        Formulation(kind="mixed", degree=1)
+
+
+def test_volume_target_unreachable_stops_cleanly(comm):
+    # Volume control has no limit point here; an impossible Newton budget must give a clean
+    # stop with a message (not a NaN or a traceback).
+    problem, _ = build_problem(comm, SphereCase(size=0.4), snes_options={"snes_max_it": 1})
+    path = PathFollower(problem, show_progress=False).follow([2.0 * V0])
+    assert path.status == "stopped"
+    assert "volume control cannot continue" in path.message
+    assert np.isfinite(problem.cavity_pressure())
+    assert isinstance(problem.system.snes, PETSc.SNES)
+    assert isinstance(problem.control, VolumeControl)
