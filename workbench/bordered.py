@@ -179,6 +179,16 @@ class BorderedSystem:
         value = vec.getArray(readonly=True)[self.n_owned] if self.owns_multiplier else None
         return float(self.comm.bcast(value, root=self.owner))
 
+    def multiplier_from_array(self, values: np.ndarray) -> float:
+        """The global scalar of a bordered vector given as this rank's array (collective)."""
+        value = values[self.n_owned] if self.owns_multiplier else None
+        return float(self.comm.bcast(value, root=self.owner))
+
+    def set_multiplier_in_array(self, values: np.ndarray, value: float) -> None:
+        """Write the global scalar into this rank's array of a bordered vector (if it owns it)."""
+        if self.owns_multiplier:
+            values[self.n_owned] = value
+
     def add_border(self, A: PETSc.Mat, column: np.ndarray, row: np.ndarray | None, corner: float):
         """Add the border: A[i, N] += column[i] (owned rows), A[N, :N] += row, A[N, N] += corner."""
         N = self.n_global

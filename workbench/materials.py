@@ -60,28 +60,29 @@ class NeoHookean:
 
         return replace(self, mu=const(self.mu), kappa=const(self.kappa))
 
-    def isochoric_energy(self, C):
-        """W_iso = mu/2 (J^(-2/3) tr C - 3)."""
-        J = ufl.sqrt(ufl.det(C))
+    def isochoric_energy(self, C, J=None):
+        """W_iso = mu/2 (J^(-2/3) tr C - 3); pass J = det F to spare sqrt(det C)."""
+        J = ufl.sqrt(ufl.det(C)) if J is None else J
         return 0.5 * self.mu * (J ** (-2.0 / 3.0) * ufl.tr(C) - 3.0)
 
     def volumetric_energy(self, J):
         """U(J) = kappa/2 (J - 1)^2."""
         return 0.5 * self.kappa * (J - 1.0) ** 2
 
-    def strain_energy(self, C):
-        """Total strain energy density W(C) (MPa = mJ/mm^3)."""
-        return self.isochoric_energy(C) + self.volumetric_energy(ufl.sqrt(ufl.det(C)))
+    def strain_energy(self, C, J=None):
+        """Total strain energy density W(C) (MPa = mJ/mm^3); J = sqrt(det C) unless given."""
+        J = ufl.sqrt(ufl.det(C)) if J is None else J
+        return self.isochoric_energy(C, J) + self.volumetric_energy(J)
 
-    def mixed_energy(self, C, solid_pressure):
+    def mixed_energy(self, C, solid_pressure, J=None):
         """Perturbed-Lagrangian energy for a u-p formulation.
 
         W = W_iso(C) + p_s (J - 1) - p_s^2 / (2 kappa); stationarity in p_s gives
         p_s = kappa (J - 1), and kappa -> inf gives exact incompressibility.
         """
-        J = ufl.sqrt(ufl.det(C))
+        J = ufl.sqrt(ufl.det(C)) if J is None else J
         return (
-            self.isochoric_energy(C)
+            self.isochoric_energy(C, J)
             + solid_pressure * (J - 1.0)
             - solid_pressure**2 / (2.0 * self.kappa)
         )

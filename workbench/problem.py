@@ -29,7 +29,12 @@ from workbench.cavity import cavity_volume_form
 from workbench.config import SettingsError, check_choice, check_keys
 from workbench.materials import NeoHookean
 
-DEFAULT_JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0"]}
+# Measured on the sphere Jacobian (P2-P1, 9.2k dofs, 1 rank): -O2 0.217 s, -O3 -march=native
+# 0.159 s, -O3 -march=native -ffast-math 0.066 s. NaN/Inf semantics are kept
+# (-fno-finite-math-only) so that inverted elements still show up as a NaN residual. On a
+# cluster with mixed CPUs sharing one JIT cache, drop -march=native ([solver] jit_flags).
+DEFAULT_JIT_FLAGS = ["-O3", "-march=native", "-ffast-math", "-fno-finite-math-only", "-g0"]
+DEFAULT_JIT_OPTIONS = {"cffi_extra_compile_args": DEFAULT_JIT_FLAGS}
 
 
 @dataclass
@@ -128,6 +133,13 @@ class CavityProblem:
             space = fem.functionspace(mesh, el_u)
             displacement_space = space
         self.space = space
+        # Owned local indices of the displacement dofs (all dofs unless mixed).
+        n_owned = space.dofmap.index_map.size_local * space.dofmap.index_map_bs
+        if fm.kind == "mixed":
+            parent = np.asarray(space.sub(0).collapse()[1])
+            self.displacement_dofs_owned = parent[parent < n_owned]
+        else:
+            self.displacement_dofs_owned = np.arange(n_owned)
         self.state = fem.Function(space, name="state")
         if fm.kind == "mixed":
             u, solid_pressure = ufl.split(self.state)
@@ -151,10 +163,11 @@ class CavityProblem:
         F = ufl.Identity(gdim) + ufl.grad(u)
         C = F.T * F
         # Stored energy Pi_s = \int W dX (mixed: perturbed Lagrangian in p_s).
+        J = ufl.det(F)
         if solid_pressure is None:
-            energy_density = self.material.strain_energy(C)
+            energy_density = self.material.strain_energy(C, J)
         else:
-            energy_density = self.material.mixed_energy(C, solid_pressure)
+            energy_density = self.material.mixed_energy(C, solid_pressure, J)
         energy = energy_density * dx
         # Cavity volume of the model part, without the rigid-wall constant.
         volume = cavity_volume_form(u, ds_wetted)
@@ -254,8 +267,12 @@ class CavityProblem:
         arr = F.getArray()
         n = self.system.n_owned
         arr[:n] = d_energy - p * d_volume
+        if getattr(self.control, "hyperplane", False):  # arc length (collective)
+            g = self.control.residual_state(self.state.x.array[:n], p, self.comm)
+        else:
+            g = self.control.residual(volume, p, self.symmetry_factor)
         if self.system.owns_multiplier:
-            arr[n] = self.control.residual(volume, p, self.symmetry_factor)
+            arr[n] = g
 
     def _evaluate_jacobian(self, A: PETSc.Mat) -> None:
         _, d_volume, volume = self._pieces()
@@ -263,10 +280,14 @@ class CavityProblem:
         constants = fem.pack_constants(self._jacobian)
         coefficients = fem.pack_coefficients(self._jacobian)
         self.system.assemble_field_block(A, constants, coefficients)
-        g_volume, g_pressure = self.control.partials(volume, p, self.symmetry_factor)
-        full = self.system.gather_to_owner(d_volume)
-        row = None if full is None else g_volume * self.symmetry_factor * full
-        self.system.add_border(A, -d_volume, row, g_pressure)
+        if getattr(self.control, "hyperplane", False):  # arc length: [w t_u^T, w_p t_p]
+            row = self.system.gather_to_owner(self.control.row())
+            corner = self.control.corner()
+        else:
+            g_volume, corner = self.control.partials(volume, p, self.symmetry_factor)
+            full = self.system.gather_to_owner(d_volume)
+            row = None if full is None else g_volume * self.symmetry_factor * full
+        self.system.add_border(A, -d_volume, row, corner)
 
     # -- quantities of interest -------------------------------------------------------------
 

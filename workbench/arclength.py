@@ -1,0 +1,248 @@
+r"""Pseudo-arc-length path following on (u, p): passes pressure and volume limit points.
+
+The device equation g(V, p) = 0 of the bordered system is replaced by a hyperplane through a
+predicted state, orthogonal to the path tangent t (Keller's pseudo-arc-length, "Riks on (u, p)"):
+
+    g = \sum_i w_i t_i (x_i - \hat x_i) + w_p t_p (p - \hat p) = 0,   \hat x = x_k + ds t.
+
+The metric weights make u (mm) and p (MPa) comparable: w_i = 1 / (N U^2) on displacement dofs
+(RMS displacement in units of U), 0 on Dirichlet and solid-pressure dofs, w_p = 1 / P^2. The
+tangent is the secant of the last two states, so its orientation carries the path through folds
+in V and in p alike; a pseudo-arc-length on (V, p) alone would not pass the dome's fold, where
+u changes while V and p barely move. The row [w t_u^T, w_p t_p] is one dense border row, like the
+volume constraint's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from workbench.cavity import VolumeControl
+from workbench.log import info, progress
+from workbench.stepping import PathPoint, PathResult
+
+
+@dataclass
+class HyperplaneControl:
+    """The arc-length equation as a cavity device (see module docstring).
+
+    Attributes:
+        weights: Metric weights of this rank's owned field dofs.
+        weight_p: Metric weight of the pressure.
+        tangent: Owned field part of the unit tangent.
+        tangent_p: Pressure part of the unit tangent.
+        center: Owned field part of the predicted state.
+        center_p: Pressure of the predicted state.
+        target: Arc length of the step (for logs and path records).
+    """
+
+    weights: np.ndarray
+    weight_p: float
+    tangent: np.ndarray
+    tangent_p: float
+    center: np.ndarray
+    center_p: float
+    target: float = 0.0
+    name: str = "arclength"
+    hyperplane: bool = True
+
+    def residual_state(self, field: np.ndarray, pressure: float, comm: MPI.Comm) -> float:
+        local = float(np.dot(self.weights * self.tangent, field - self.center))
+        return comm.allreduce(local, op=MPI.SUM) + self.weight_p * self.tangent_p * (
+            pressure - self.center_p
+        )
+
+    def row(self) -> np.ndarray:
+        return self.weights * self.tangent
+
+    def corner(self) -> float:
+        return self.weight_p * self.tangent_p
+
+
+@dataclass
+class ArcLengthSettings:
+    """Step control of the arc length (dimensionless, in the scaled metric).
+
+    Attributes:
+        initial_step: First arc-length step (1 = one initial-step length).
+        max_step: Largest step.
+        min_step: Smallest step before the path is declared lost.
+        growth: Multiplier after an easy step.
+        cut: Multiplier after a failed step.
+        easy_iterations: An easy step converged in at most this many iterations.
+        max_steps: Hard limit on the number of steps.
+    """
+
+    initial_step: float = 1.0
+    max_step: float = 8.0
+    min_step: float = 1e-3
+    growth: float = 1.5
+    cut: float = 0.5
+    easy_iterations: int = 4
+    max_steps: int = 400
+
+
+class ArcLengthFollower:
+    """Trace the equilibrium path of a :class:`workbench.problem.CavityProblem` by arc length.
+
+    Args:
+        problem: The problem, at an equilibrium (any device).
+        length_scale: U (mm): displacements are measured in RMS units of U.
+        settings: Step control.
+        on_point: Called after every converged state with ``(problem, point)``.
+        show_progress: One bar on rank 0 (progress in the stop quantity).
+    """
+
+    def __init__(
+        self,
+        problem,
+        length_scale: float,
+        settings: ArcLengthSettings | None = None,
+        on_point: Callable | None = None,
+        show_progress: bool = True,
+    ):
+        self.problem = problem
+        self.comm = problem.comm
+        self.settings = settings or ArcLengthSettings()
+        self.on_point = on_point
+        self.show_progress = show_progress
+        system = problem.system
+        n = system.n_owned
+        mask = np.zeros(n)
+        mask[problem.displacement_dofs_owned] = 1.0
+        mask[system.bc_owned] = 0.0
+        count = self.comm.allreduce(int(mask.sum()), op=MPI.SUM)
+        self.weights = mask / (count * length_scale**2)
+        self.weight_p = 1.0  # set from the first step
+        self.n = n
+
+    def _field(self, x: np.ndarray) -> np.ndarray:
+        return x[: self.n]
+
+    def _pressure(self, x: np.ndarray) -> float:
+        return self.problem.system.multiplier_from_array(x)
+
+    def _norm(self, dfield: np.ndarray, dp: float) -> float:
+        local = float(np.dot(self.weights, dfield * dfield))
+        return float(np.sqrt(self.comm.allreduce(local, op=MPI.SUM) + self.weight_p * dp * dp))
+
+    def _record(self, path: PathResult, its: int, wall: float, arc: float) -> PathPoint:
+        pb = self.problem
+        point = PathPoint(
+            control=arc,
+            volume=pb.cavity_volume(),
+            pressure=pb.cavity_pressure(),
+            iterations=its,
+            wall_time=wall,
+            requested=False,
+            device="arclength",
+        )
+        path.points.append(point)
+        if self.on_point is not None:
+            self.on_point(pb, point)
+        return point
+
+    def trace(
+        self,
+        first_volume_step: float,
+        stop: Callable[[PathPoint], bool],
+        path: PathResult | None = None,
+        progress_total: float | None = None,
+        progress_value: Callable[[PathPoint], float] | None = None,
+    ) -> PathResult:
+        """Follow the path from the current equilibrium until ``stop(point)`` is True.
+
+        Args:
+            first_volume_step: Volume increment (mm^3, signed) of a first volume-controlled step
+                that fixes the initial direction and the pressure scale.
+            stop: Ends the trace (status ``complete``) when it returns True for a new point.
+            path: Append to this path.
+            progress_total: Size of the progress bar.
+            progress_value: Position of a point on the progress bar.
+        """
+        pb, s = self.problem, self.settings
+        path = path or PathResult()
+        device = pb.control
+        x0 = pb.get_state()
+        v0 = pb.cavity_volume()
+        p0 = pb.cavity_pressure()
+        # First step under volume control: direction and pressure scale.
+        pb.control = VolumeControl(target=v0 + first_volume_step)
+        t0 = time.perf_counter()
+        result = pb.solve()
+        if not self.comm.allreduce(int(result.converged), op=MPI.MIN):
+            pb.control = device
+            pb.set_state(x0)
+            path.status = "stopped"
+            path.message = f"arc length: first volume step failed ({result.reason})"
+            return path
+        x1 = pb.get_state()
+        point = self._record(path, result.iterations, time.perf_counter() - t0, 0.0)
+        dfield = self._field(x1) - self._field(x0)
+        dp = pb.cavity_pressure() - p0
+        u_part = self._norm(dfield, 0.0)
+        self.weight_p = (u_part / dp) ** 2 if dp != 0 else 1.0  # balanced first step
+        first = self._norm(dfield, dp)
+        tangent = (dfield / first, dp / first)
+        step = s.initial_step * first
+        max_step, min_step = s.max_step * first, s.min_step * first
+        arc = first
+        x_prev = x1
+        bar = progress(self.comm, progress_total or 1.0, "arc length", self.show_progress)
+        last_bar = progress_value(point) if progress_value else 0.0
+        for _ in range(s.max_steps):
+            if stop(point):
+                path.status = "complete"
+                break
+            center = self._field(x_prev) + step * tangent[0]
+            center_p = self._pressure(x_prev) + step * tangent[1]
+            control = HyperplaneControl(
+                self.weights, self.weight_p, tangent[0], tangent[1], center, center_p, arc + step
+            )
+            pb.control = control
+            guess = x_prev.copy()
+            guess[: self.n] = center
+            pb.system.set_multiplier_in_array(guess, center_p)
+            pb.set_state(guess)
+            t0 = time.perf_counter()
+            result = pb.solve()
+            ok = self.comm.allreduce(int(result.converged), op=MPI.MIN)
+            if not ok:
+                pb.set_state(x_prev)
+                step *= s.cut
+                info(self.comm, f"  arc step failed ({result.reason}); ds -> {step / first:.3g}")
+                if step < min_step:
+                    path.status = "stopped"
+                    path.message = (
+                        f"arc length lost the path at V = {pb.cavity_volume():.6g} mm^3, "
+                        f"p = {pb.cavity_pressure():.6g} MPa: Newton failed ({result.reason}) "
+                        f"down to the minimum step"
+                    )
+                    info(self.comm, path.message)
+                    break
+                continue
+            x_new = pb.get_state()
+            arc += step
+            point = self._record(path, result.iterations, time.perf_counter() - t0, arc)
+            d_field = self._field(x_new) - self._field(x_prev)
+            d_p = self._pressure(x_new) - self._pressure(x_prev)
+            length = self._norm(d_field, d_p)
+            tangent = (d_field / length, d_p / length)
+            x_prev = x_new
+            if result.iterations <= s.easy_iterations:
+                step = min(max_step, step * s.growth)
+            if progress_value:
+                value = progress_value(point)
+                bar.update(value - last_bar)
+                last_bar = value
+        else:
+            path.status = "stopped"
+            path.message = f"arc length: no stop after {s.max_steps} steps"
+        bar.close()
+        pb.control = device
+        return path
