@@ -82,3 +82,14 @@ def test_gas_control_interpolates_between_volume_and_pressure_control():
     m0 = up.from_pressure * (up.from_volume + 1e6)
     m1 = up.to_pressure * (up.to_volume + 1e6)
     assert m1 == pytest.approx(m0, rel=1e-9)
+
+
+def test_walk_positions_reproduce_the_device_paths():
+    from workbench.hysteresis import along_path
+
+    v, p = s_curve()
+    cycle = device_cycle(v, p, "pressure")
+    np.testing.assert_allclose(along_path(v, cycle.loading_positions), cycle.loading_volume)
+    np.testing.assert_allclose(along_path(v, cycle.unloading_positions), cycle.unloading_volume)
+    up = cycle.main_jump("loading")
+    assert along_path(v, [up.landing_position])[0] == pytest.approx(up.to_volume)

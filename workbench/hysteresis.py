@@ -37,6 +37,7 @@ class Jump:
     to_volume: float | None
     to_pressure: float | None
     path_position: float  # index along the traced path where the jump starts
+    landing_position: float | None = None  # fractional index of the landing point
 
     @property
     def volume_change(self) -> float:
@@ -52,6 +53,8 @@ class DeviceCycle:
     loading_pressure: np.ndarray
     unloading_volume: np.ndarray
     unloading_pressure: np.ndarray
+    loading_positions: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    unloading_positions: np.ndarray = field(default_factory=lambda: np.zeros(0))
     jumps: list[Jump] = field(default_factory=list)
     work_in: float = 0.0
     work_out: float = 0.0
@@ -109,7 +112,7 @@ def _jump_work(device, v1, p1, v2, p2, m, dead_volume, p_atm) -> float:
 
 def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
     """Walk forward along arrays (already reversed for unloading) while c rises."""
-    vs, ps = [volume[0]], [pressure[0]]
+    vs, ps, pos = [volume[0]], [pressure[0]], [0.0]
     jumps: list[Jump] = []
     work = 0.0
     i, n = 0, len(c)
@@ -119,6 +122,7 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
             work += 0.5 * (pressure[i] + pressure[i + 1]) * (volume[i + 1] - volume[i])
             vs.append(volume[i + 1])
             ps.append(pressure[i + 1])
+            pos.append(i + 1.0)
             i += 1
             continue
         c_star = c[i]
@@ -134,17 +138,19 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
         if device == "pressure":
             p_to = c_star
         jumps.append(
-            Jump(phase, float(c_star), volume[i], pressure[i], float(v_to), float(p_to), i)
+            Jump(phase, float(c_star), volume[i], pressure[i], float(v_to), float(p_to), i, j + t)
         )
         work += _jump_work(device, volume[i], pressure[i], v_to, p_to, c_star, dead_volume, p_atm)
         vs.append(v_to)
         ps.append(p_to)
+        pos.append(j + t)
         # Continue along the path from the landing point.
         work += 0.5 * (p_to + pressure[j + 1]) * (volume[j + 1] - v_to)
         vs.append(volume[j + 1])
         ps.append(pressure[j + 1])
+        pos.append(j + 1.0)
         i = j + 1
-    return np.array(vs), np.array(ps), jumps, work, complete
+    return np.array(vs), np.array(ps), np.array(pos), jumps, work, complete
 
 
 def device_cycle(
@@ -166,15 +172,16 @@ def device_cycle(
     check_choice("device", device, ("pressure", "volume", "gas"))
     volume, pressure = np.asarray(volume, float), np.asarray(pressure, float)
     c = control_variable(device, volume, pressure, dead_volume, p_atm)
-    lv, lp, jumps_in, w_in, ok_in = _walk(
+    lv, lp, lpos, jumps_in, w_in, ok_in = _walk(
         volume, pressure, c, device, dead_volume, p_atm, "loading"
     )
-    rv, rp, jumps_out, w_back, ok_out = _walk(
+    rv, rp, rpos, jumps_out, w_back, ok_out = _walk(
         volume[::-1], pressure[::-1], -c[::-1], device, dead_volume, p_atm, "unloading"
     )
     n = len(c) - 1
     for j in jumps_out:  # positions and controls in the forward path's terms
         j.path_position = n - j.path_position
+        j.landing_position = None if j.landing_position is None else n - j.landing_position
         j.control = -j.control
     return DeviceCycle(
         device=device,
@@ -182,11 +189,19 @@ def device_cycle(
         loading_pressure=lp,
         unloading_volume=rv,
         unloading_pressure=rp,
+        loading_positions=lpos,
+        unloading_positions=n - rpos,
         jumps=jumps_in + jumps_out,
         work_in=float(w_in),
         work_out=float(-w_back),
         complete=ok_in and ok_out,
     )
+
+
+def along_path(values, positions) -> np.ndarray:
+    """Values of a per-point quantity at fractional path positions (linear interpolation)."""
+    values = np.asarray(values, float)
+    return np.interp(positions, np.arange(len(values)), values)
 
 
 def loop_area(x, y) -> float:

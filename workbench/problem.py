@@ -14,7 +14,7 @@ K - p V'' contains the follower-load stiffness exactly (``ufl.derivative`` of th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import basix.ufl
 import numpy as np
@@ -96,6 +96,10 @@ class CavityProblem:
         snes_options: Scene-level PETSc options for this solver.
         jit_options: Form-compiler JIT options.
         name: Label used in the PETSc options prefix.
+        cell_tags: Cell markers of ``mesh`` (needed with ``region_stiffness``).
+        region_stiffness: ``{cell_tag: factor}``: mu and kappa are multiplied by the factor in
+            those cells (e.g. the tip disc under a glued pillar). A cell-wise (DG0) field, so a
+            sweep can change it without recompiling.
     """
 
     def __init__(
@@ -113,11 +117,30 @@ class CavityProblem:
         snes_options: dict | None = None,
         jit_options: dict | None = None,
         name: str = "cavity",
+        cell_tags=None,
+        region_stiffness: dict[int, float] | None = None,
     ):
         self.comm = comm
         self.mesh = mesh
         self.formulation = formulation or Formulation()
         self.material = material.on(mesh)
+        self.stiffness = None
+        if region_stiffness:
+            if cell_tags is None:
+                raise ValueError("region_stiffness needs cell_tags")
+            self.stiffness = fem.Function(fem.functionspace(mesh, ("DG", 0)), name="stiffness")
+            self.stiffness.x.array[:] = 1.0
+            for tag, factor in region_stiffness.items():
+                self.stiffness.x.array[cell_tags.find(int(tag))] = float(factor)
+            self.stiffness.x.scatter_forward()
+            self._base_material = self.material
+            self.material = replace(
+                self.material,
+                mu=self.material.mu * self.stiffness,
+                kappa=self.material.kappa * self.stiffness,
+            )
+        else:
+            self._base_material = self.material
         self.control = control
         self.wall_volume = float(wall_volume)
         self.symmetry_factor = float(symmetry_factor)
@@ -203,7 +226,7 @@ class CavityProblem:
                 for i in range(gdim)
             ]
         )
-        mu = float(self.material.mu.value)
+        mu = float(self._base_material.mu.value)
         defaults = {"snes_atol": 1e-11 * mu * float(np.max(extent)) ** 2}
         self.system = BorderedSystem(
             comm, space, self._jacobian, self.bcs, name, {**defaults, **(snes_options or {})}
