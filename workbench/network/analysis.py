@@ -7,12 +7,15 @@ cycles counted from the drive's period starts:
 
 * ``snap_fraction``: the fraction of cycles in which the group completes a snap-through (every
   node of the group reaches the everted branch), ``snap_back_fraction`` likewise;
-* ``delay_s``: time from the hind group's snap-through onset (its pressure reaches the threshold)
-  to the front group's next onset, averaged over the cycles in which both happen;
+* ``delay_s``: time from the hind group's snap-through onset (its first member's pressure reaches
+  the threshold) to the front group's next onset (first member), averaged over the analysed
+  cycles in which both happen;
   ``delay_complete_s``: between the completions; ``snap_back_delay_s``: between snap-back onsets;
 * ``phase_lag_deg`` = 360 f delay; ``pressure_phase_lag_deg``: phase of the front pressure's
   fundamental behind the hind pressure's (Fourier coefficient over the analysed cycles);
-* peak pressures, largest branch position reached (0 rest ... 1 everted for two branches),
+* peak pressures, largest branch position reached (0 rest ... 1 everted for two branches) and
+  the stroke (largest minus smallest branch position within a cycle, averaged over cycles: 1 =
+  full snap-through and snap-back, ~0 = the group hardly moves),
   the hysteresis work per cycle of one actuator (integral of p dV, mJ), largest Reynolds number
   per edge, the mass-balance defect.
 
@@ -52,7 +55,6 @@ def run_statistics(net: Network, res: RunResult) -> dict:
         return sorted(e.time for e in ev if e.kind == kind and e.node in nodes)
 
     out: dict = {"frequency_hz": f, "analysed_cycles": n_cyc, "groups": {}}
-    per_group_onsets = {}
     for g, members in groups.items():
         if not members:
             continue
@@ -61,7 +63,10 @@ def run_statistics(net: Network, res: RunResult) -> dict:
         for c in range(c0, c1):
             a, b = c * period, (c + 1) * period
             done = all(
-                any(e.node == m and e.kind == "snap-through complete" and a <= e.time < b for e in ev)
+                any(
+                    e.node == m and e.kind == "snap-through complete" and a <= e.time < b
+                    for e in ev
+                )
                 for m in members
             )
             back = all(
@@ -75,10 +80,12 @@ def run_statistics(net: Network, res: RunResult) -> dict:
         p = res.pressure[np.ix_(idx, sel)]
         pos = res.branch_position[np.ix_(idx, sel)]
         work = [float((res.work[i, sel][-1] - res.work[i, sel][0]) / n_cyc) for i in idx]
-        cyc_max = []
+        cyc_max, cyc_stroke = [], []
         for c in range(c0, c1):
             s = (res.time >= c * period) & (res.time < (c + 1) * period)
-            cyc_max.append(float(res.branch_position[np.ix_(idx, s)].min(axis=0).max()))
+            group_pos = res.branch_position[np.ix_(idx, s)].min(axis=0)
+            cyc_max.append(float(group_pos.max()))
+            cyc_stroke.append(float(group_pos.max() - group_pos.min()))
         out["groups"][g] = {
             "nodes": members,
             "snap_fraction": complete_cycles / n_cyc,
@@ -87,31 +94,30 @@ def run_statistics(net: Network, res: RunResult) -> dict:
             "min_pressure_MPa": float(p.min()),
             "max_branch_position": float(pos.max()),
             "mean_cycle_max_branch_position": float(np.mean(cyc_max)),
+            "mean_cycle_stroke": float(np.mean(cyc_stroke)),
             "hysteresis_work_per_cycle_mJ": work,
             "snap_through_onsets": len(times("snap-through onset", members)),
         }
-        per_group_onsets[g] = {
-            "onset": times("snap-through onset", members),
-            "complete": times("snap-through complete", members),
-            "back": times("snap-back onset", members),
-        }
 
     def delays(kind: str) -> list[float]:
-        if "hind" not in per_group_onsets or "front" not in per_group_onsets:
+        """Per analysed cycle: the hind group's first event of ``kind`` to the front's next."""
+        if not groups["hind"] or not groups["front"]:
             return []
-        hind = per_group_onsets["hind"][kind]
-        front = per_group_onsets["front"][kind]
-        # events of the whole run, so that a front event just after t1 still counts
-        all_front = sorted(
-            e.time for e in res.events if e.node in groups["front"] and e.kind == _kind(kind)
+        name = _kind(kind)
+        hind_all = [e.time for e in res.events if e.node in groups["hind"] and e.kind == name]
+        front_all = sorted(
+            e.time for e in res.events if e.node in groups["front"] and e.kind == name
         )
         out_d = []
-        for i, th in enumerate(hind):
-            nxt = hind[i + 1] if i + 1 < len(hind) else math.inf
-            later = [tf for tf in all_front if th <= tf < nxt]
+        for c in range(c0, c1):
+            in_cycle = [t for t in hind_all if c * period <= t < (c + 1) * period]
+            if not in_cycle:
+                continue
+            th = min(in_cycle)
+            nxt = min((t for t in hind_all if t >= (c + 1) * period), default=th + period)
+            later = [tf for tf in front_all if th <= tf < nxt]
             if later:
                 out_d.append(later[0] - th)
-        del front
         return out_d
 
     d_on, d_on_sd = _nan_stats(delays("onset"))

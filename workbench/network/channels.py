@@ -7,8 +7,8 @@ volume flow), viscosity in MPa s (air: 1.81e-5 Pa s = 1.81e-11 MPa s), mass flow
 * Rectangular duct w x h (h <= w), the standard Fourier series solution
   R = 12 mu L / (w h^3) / [1 - (192 h / (pi^5 w)) sum_{n odd} tanh(n pi w / (2 h)) / n^5]
   (e.g. Bruus, *Theoretical Microfluidics*, eq. 4.38; square duct: R = 28.45 mu L / h^4).
-  The well-known approximation 12 mu L / (w h^3 (1 - 0.630 h / w)) is within 0.3 % of it and
-  is available for comparison.
+  The well-known approximation 12 mu L / (w h^3 (1 - 0.630 h / w)) is within 0.2 % of it for
+  h <= w/2 (14 % too high for the square) and is available for comparison.
 * Isothermal compressible laminar flow (long channel, ideal gas at temperature T):
   m_dot = (p1^2 - p2^2) / (2 R_air T R_hyd) with absolute pressures. Written in "pV units"
   F = m_dot R_air T (MPa mm^3/s): F = (p1^2 - p2^2) / (2 R_hyd).

@@ -32,7 +32,7 @@ Model (all numbers from the paper's Table 1 unless marked *assumed*):
 * Tabulated on [-0.1, 0.1] MPa, points clustered at the folds; linear extrapolation outside.
 
 Check: the pressure-control loop area of this law is 1.12 mJ (MPa mm^3); the paper's FE loop
-(W_in - W_out) is 1.171 mJ, which supports the eversion-volume assumption to about 5 %.
+(W_in - W_out) is 1.171 mJ, which supports the eversion-volume assumption to about 4 %.
 """
 
 from __future__ import annotations

@@ -49,8 +49,10 @@ def pieces(drive: Drive, frequency: float, t_end: float) -> list[Piece]:
     for c in range(n_cycles):
         tc = c * period
         if drive.waveform == "square":
-            cuts = [(tc, tc + 0.5 * period, _const(p0 + a)), (tc + 0.5 * period, tc + period,
-                    _const(p0 - a))]  # fmt: skip
+            cuts = [
+                (tc, tc + 0.5 * period, _const(p0 + a)),
+                (tc + 0.5 * period, tc + period, _const(p0 - a)),
+            ]
         else:  # ramp
             s = drive.symmetry
             t_up = tc + s * period

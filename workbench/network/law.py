@@ -208,7 +208,7 @@ class PVLaw:
         )
 
     def thresholds(self) -> dict[str, dict[str, float | None]]:
-        """Jump pressures (MPa) of every branch: ``{name: {"snap_back": .., "snap_through": ..}}``."""
+        """Jump pressures (MPa) per branch: ``{name: {"snap_back": .., "snap_through": ..}}``."""
         out = {}
         for k, name in enumerate(self.names):
             lo, hi = self.p_lo[k], self.p_hi[k]
@@ -266,7 +266,7 @@ def _check_branch(source: str, name: str, p: np.ndarray, v: np.ndarray) -> None:
             f"does not exceed V = {v[i - 1]:.6g} of point {i - 1}"
         )
     if np.any(v < 0):
-        raise LawError(f"{where}: negative volume")
+        raise LawError(f"{where}: negative volume (shift the table with law.volume_offset)")
 
 
 def stable_branches_from_path(
@@ -280,6 +280,12 @@ def stable_branches_from_path(
     loading side of every fold) and are returned in path order. Pieces with fewer than
     ``min_points`` points are dropped. With ``fold_tolerance > 0`` the points of an ascending
     piece that do not advance both p and V (noise) are dropped instead of splitting it.
+
+    The path is assumed traced by continuation from the unloaded state with increasing pressure
+    (as the FE scene does); a path whose first piece descends is read backwards (traced from
+    the loaded end). Descending pieces lie between an odd number of pressure folds and are
+    unstable under pressure control even where V also decreases (past a volume fold), so only
+    ascending ones are kept.
 
     Args:
         pressure: Gauge pressures along the path (MPa).
@@ -320,6 +326,10 @@ def stable_branches_from_path(
                 turns.append(i_ext)
                 direction, i_ext = 1, i
     turns.append(len(p) - 1)
+    if len(turns) > 1 and p[turns[1]] < p[turns[0]]:
+        # traced from the loaded end (first piece descending): read it backwards
+        p, v = p[::-1], v[::-1]
+        turns = [len(p) - 1 - i for i in reversed(turns)]
     branches = []
     for a, b in zip(turns[:-1], turns[1:], strict=True):
         if p[b] <= p[a]:
@@ -352,7 +362,7 @@ def law_from_path(
     fold_tolerance: float = 0.0,
     min_points: int = 2,
 ) -> PVLaw:
-    """Build a :class:`PVLaw` from a traced equilibrium path (see :func:`stable_branches_from_path`).
+    """Build a :class:`PVLaw` from a traced path (see :func:`stable_branches_from_path`).
 
     The first stable piece is named ``rest``, the last ``everted``, those between ``b1``, ``b2``...
     """
@@ -451,7 +461,7 @@ def linear_law(v0: float, compliance: float, source: str = "linear") -> PVLaw:
     """A single non-snapping branch V = v0 + compliance * p (exact linear capacitor tests)."""
     if compliance <= 0:
         raise LawError(f"{source}: compliance must be > 0, got {compliance}")
-    p = np.array([-1.0, 1.0])
+    p = np.array([0.0, 1.0e-3])  # two points define the line; it is extrapolated linearly
     return PVLaw([("rest", p, v0 + compliance * p)], source=source)
 
 

@@ -34,7 +34,8 @@ PAPER_OBSERVATION = (
     "(wave-like gait, hind first)."
 )
 PAPER_SPEEDS_MM_S = {1.0: 5.13, 2.0: 10.94, 3.0: 14.21, 4.0: 16.83, 7.5: 72.78}
-SEARCH_RTOL = 1.0e-6
+SEARCH_METHOD, SEARCH_RTOL = "LSODA", 1.0e-7
+"""Integrator of the many cut-off-search runs (same bracket as Radau 1e-8, ~5x faster)."""
 
 
 class _Serial:
@@ -78,7 +79,9 @@ def _distribute(comm, items: list, fn) -> list | None:
 
 
 def _search_net(net: Network) -> Network:
-    solver = dataclasses.replace(net.solver, rtol=max(net.solver.rtol, SEARCH_RTOL))
+    solver = dataclasses.replace(
+        net.solver, method=SEARCH_METHOD, rtol=max(net.solver.rtol, SEARCH_RTOL)
+    )
     return dataclasses.replace(net, solver=solver)
 
 
@@ -89,11 +92,17 @@ def run_scene(scene: dict, out: Path, comm=None, progress: bool = True) -> int:
     net = parse_network(scene)  # every rank validates (errors are raised everywhere)
     out = Path(out)
     freqs = net.drive.frequencies
-    _say(comm, f"robot_network: {len(net.nodes)} nodes, {len(net.edges)} edges, "
-               f"frequencies {freqs} Hz on {comm.size} rank(s)")  # fmt: skip
+    _say(
+        comm,
+        f"robot_network: {len(net.nodes)} nodes, {len(net.edges)} edges, "
+        f"frequencies {freqs} Hz on {comm.size} rank(s)",
+    )
     for e in net.edges:
-        _say(comm, f"  edge {e.name}: {e.a} -> {e.b}, R_hyd = {e.resistance:.4g} MPa s/mm^3, "
-                   f"K = {e.loss_coefficient:g}")  # fmt: skip
+        _say(
+            comm,
+            f"  edge {e.name}: {e.a} -> {e.b}, R_hyd = {e.resistance:.4g} MPa s/mm^3, "
+            f"K = {e.loss_coefficient:g}",
+        )
 
     from workbench.log import progress as progress_bar
 
@@ -120,8 +129,10 @@ def run_scene(scene: dict, out: Path, comm=None, progress: bool = True) -> int:
     if net.outputs.cutoff and net.outputs.front:
         jobs = [("baseline", scene, known)]
         if net.outputs.sensitivity:
-            jobs += [(v.get("label", f"variant {i}"), apply_variant(scene, v), None)
-                     for i, v in enumerate(net.outputs.variants)]  # fmt: skip
+            jobs += [
+                (v.get("label", f"variant {i}"), apply_variant(scene, v), None)
+                for i, v in enumerate(net.outputs.variants)
+            ]
 
         def search(job):
             label, sc, kn = job
@@ -137,6 +148,7 @@ def run_scene(scene: dict, out: Path, comm=None, progress: bool = True) -> int:
                 checks[f"{f:g}"] = {
                     "delay_s": st["delay_s"],
                     "front_snap_fraction": st["groups"]["front"]["snap_fraction"],
+                    "front_stroke": st["groups"]["front"]["mean_cycle_stroke"],
                 }
             res["at_sweep_ends"] = checks
             return res
@@ -150,6 +162,8 @@ def run_scene(scene: dict, out: Path, comm=None, progress: bool = True) -> int:
     results = [r for r, _ in sweep]
     stats = [s for _, s in sweep]
     summary = build_summary(net, stats, cutoff_rows)
+    for row, res in zip(summary["per_frequency"], results, strict=True):
+        row["events_last_cycle"] = last_cycle_events(net, res)
     summary["timings_s"] = {
         "sweep": t_sweep,
         "per_frequency": {f"{s['frequency_hz']:g}": s["wall_s"] for s in stats},
@@ -165,10 +179,24 @@ def run_scene(scene: dict, out: Path, comm=None, progress: bool = True) -> int:
     summary["timings_s"]["write_and_plot"] = time.perf_counter() - t_write
     summary["timings_s"]["total"] = time.perf_counter() - wall0
     (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2) + "\n")
+    for res in results:
+        _say(comm, f"events of the last cycle at {res.frequency:g} Hz (t in cycles):")
+        for e in last_cycle_events(net, res):
+            _say(
+                comm,
+                f"  t = {e['cycle']:.4f}  {e['node']:>6}  {e['kind']:<22} "
+                f"{e['from']} -> {e['to']}  p = {1e4 * e['pressure_MPa']:.1f} mbar",
+            )
     for line in summary_lines(summary):
         _say(comm, line)
     _say(comm, f"wrote {out / 'results.nc'}, {out / 'summary.json'}")
     return 0
+
+
+def last_cycle_events(net: Network, res: RunResult) -> list[dict]:
+    """The events of the last drive cycle (time, node, kind, branch change, pressure)."""
+    t0 = (net.drive.cycles - 1) / res.frequency
+    return [e.as_dict() | {"cycle": e.time * res.frequency} for e in res.events if e.time >= t0]
 
 
 def build_summary(net: Network, stats: list[dict], cutoff_rows: list[dict]) -> dict:
@@ -192,6 +220,7 @@ def build_summary(net: Network, stats: list[dict], cutoff_rows: list[dict]) -> d
                 "mean_cycle_max_branch_position": {
                     k: v["mean_cycle_max_branch_position"] for k, v in g.items()
                 },
+                "mean_cycle_stroke": {k: v["mean_cycle_stroke"] for k, v in g.items()},
                 "hysteresis_work_per_cycle_mJ": {
                     k: v["hysteresis_work_per_cycle_mJ"] for k, v in g.items()
                 },
@@ -207,8 +236,12 @@ def build_summary(net: Network, stats: list[dict], cutoff_rows: list[dict]) -> d
         "units": "mm, MPa (gauge), s, Hz, t; 1 mbar = 1e-4 MPa; volumes mm^3; energy mJ",
         "law": law.to_dict() if law else None,
         "edges": {
-            e.name: {"from": e.a, "to": e.b, "resistance_MPa_s_per_mm3": e.resistance,
-                     "loss_coefficient": e.loss_coefficient}  # fmt: skip
+            e.name: {
+                "from": e.a,
+                "to": e.b,
+                "resistance_MPa_s_per_mm3": e.resistance,
+                "loss_coefficient": e.loss_coefficient,
+            }
             for e in net.edges
         },
         "per_frequency": rows,
@@ -257,16 +290,18 @@ def cutoff_statement(net: Network, rows: list[dict], base: dict | None, sens: li
 
 def summary_lines(summary: dict) -> list[str]:
     """Human-readable table and statement."""
-    lines = ["", "f (Hz) | delay (ms) | phase (deg) | hind snaps | front snaps | "
-             "p_hind max (mbar) | p_front max (mbar)"]  # fmt: skip
+    lines = [
+        "",
+        "f (Hz) | delay (ms) | phase (deg) | hind snaps | front snaps | "
+        "p_hind max (mbar) | p_front max (mbar)",
+    ]
     for r in summary["per_frequency"]:
-        d = r["delay_s"]
-        ph = r["phase_lag_deg"]
+        d = "-" if r["delay_s"] is None else f"{1e3 * r['delay_s']:.2f}"
+        ph = "-" if r["phase_lag_deg"] is None else f"{r['phase_lag_deg']:.1f}"
         sf = r["snap_fraction"]
         pk = r["peak_pressure_MPa"]
         lines.append(
-            f"{r['frequency_hz']:6g} | {('%.2f' % (1e3 * d)) if d is not None else '-':>10} | "
-            f"{('%.1f' % ph) if ph is not None else '-':>11} | {sf.get('hind', math.nan):10.2f} | "
+            f"{r['frequency_hz']:6g} | {d:>10} | {ph:>11} | {sf.get('hind', math.nan):10.2f} | "
             f"{sf.get('front', math.nan):11.2f} | {1e4 * pk.get('hind', math.nan):17.1f} | "
             f"{1e4 * pk.get('front', math.nan):18.1f}"
         )
@@ -296,47 +331,94 @@ def write_results(path: Path, net: Network, results: list[RunResult], summary: d
     ds = xr.Dataset(
         {
             "time": (("frequency", "sample"), stack("time"), {"units": "s"}),
-            "supply_pressure": (("frequency", "sample"), stack("supply"),
-                                {"units": "MPa", "long_name": "supply gauge pressure"}),
-            "pressure": (("frequency", "node", "sample"), stack("pressure"),
-                         {"units": "MPa", "long_name": "chamber gauge pressure"}),
-            "volume": (("frequency", "node", "sample"), stack("volume"),
-                       {"units": "mm^3", "long_name": "cavity volume of one actuator"}),
-            "gas_volume": (("frequency", "node", "sample"), stack("gas_volume"),
-                           {"units": "mm^3", "long_name": "n_actuators * volume + dead volume"}),
-            "stored_mass": (("frequency", "node", "sample"),
-                            np.stack([r.stored_mass[:, :n_s] for r in results]),
-                            {"units": "t", "long_name": "air mass in the node"}),
-            "mass_flow": (("frequency", "edge", "sample"),
-                          np.stack([r.mass_flow[:, :n_s] for r in results]),
-                          {"units": "t/s", "long_name": "edge mass flow, from -> to positive"}),
-            "branch_position": (("frequency", "node", "sample"), stack("branch_position"),
-                                {"long_name": "0 = rest ... n_branches-1 = everted, fractional "
-                                              "while snapping"}),
-            "snap_mode": (("frequency", "node", "sample"), stack("snap_mode"),
-                          {"long_name": "0 on a branch, +1 snapping through, -1 snapping back"}),
-            "supply_mass_cumulative": (("frequency", "sample"),
-                                       np.stack([r.inflow[:n_s] / r.rt for r in results]),
-                                       {"units": "t"}),
-            "outlet_mass_cumulative": (("frequency", "sample"),
-                                       np.stack([r.outflow[:n_s] / r.rt for r in results]),
-                                       {"units": "t"}),
-            "hysteresis_work": (("frequency", "node", "sample"), stack("work"),
-                                {"units": "mJ", "long_name": "cumulative integral of p dV, one "
-                                                             "actuator"}),
-            "event_frequency": (("event",), np.array([fr for fr, _ in ev_rows], dtype=float),
-                                {"units": "Hz"}),
-            "event_time": (("event",), np.array([e.time for _, e in ev_rows], dtype=float),
-                           {"units": "s"}),
+            "supply_pressure": (
+                ("frequency", "sample"),
+                stack("supply"),
+                {"units": "MPa", "long_name": "supply gauge pressure"},
+            ),
+            "pressure": (
+                ("frequency", "node", "sample"),
+                stack("pressure"),
+                {"units": "MPa", "long_name": "chamber gauge pressure"},
+            ),
+            "volume": (
+                ("frequency", "node", "sample"),
+                stack("volume"),
+                {"units": "mm^3", "long_name": "cavity volume of one actuator"},
+            ),
+            "gas_volume": (
+                ("frequency", "node", "sample"),
+                stack("gas_volume"),
+                {"units": "mm^3", "long_name": "n_actuators * volume + dead volume"},
+            ),
+            "stored_mass": (
+                ("frequency", "node", "sample"),
+                np.stack([r.stored_mass[:, :n_s] for r in results]),
+                {"units": "t", "long_name": "air mass in the node"},
+            ),
+            "mass_flow": (
+                ("frequency", "edge", "sample"),
+                np.stack([r.mass_flow[:, :n_s] for r in results]),
+                {"units": "t/s", "long_name": "edge mass flow, from -> to positive"},
+            ),
+            "branch_position": (
+                ("frequency", "node", "sample"),
+                stack("branch_position"),
+                {"long_name": "0 = rest ... n_branches-1 = everted, fractional while snapping"},
+            ),
+            "snap_mode": (
+                ("frequency", "node", "sample"),
+                stack("snap_mode"),
+                {"long_name": "0 on a branch, +1 snapping through, -1 snapping back"},
+            ),
+            "supply_mass_cumulative": (
+                ("frequency", "sample"),
+                np.stack([r.inflow[:n_s] / r.rt for r in results]),
+                {"units": "t"},
+            ),
+            "outlet_mass_cumulative": (
+                ("frequency", "sample"),
+                np.stack([r.outflow[:n_s] / r.rt for r in results]),
+                {"units": "t"},
+            ),
+            "hysteresis_work": (
+                ("frequency", "node", "sample"),
+                stack("work"),
+                {"units": "mJ", "long_name": "cumulative integral of p dV, one actuator"},
+            ),
+            "event_frequency": (
+                ("event",),
+                np.array([fr for fr, _ in ev_rows], dtype=float),
+                {"units": "Hz"},
+            ),
+            "event_time": (
+                ("event",),
+                np.array([e.time for _, e in ev_rows], dtype=float),
+                {"units": "s"},
+            ),
             "event_node": (("event",), np.array([e.node for _, e in ev_rows], dtype=object)),
             "event_kind": (("event",), np.array([e.kind for _, e in ev_rows], dtype=object)),
             "event_from": (("event",), np.array([e.branch_from for _, e in ev_rows], dtype=object)),
             "event_to": (("event",), np.array([e.branch_to for _, e in ev_rows], dtype=object)),
-            "event_pressure": (("event",), np.array([e.pressure for _, e in ev_rows], dtype=float),
-                               {"units": "MPa"}),
-            "event_volume": (("event",), np.array([e.volume for _, e in ev_rows], dtype=float),
-                             {"units": "mm^3"}),
-        },  # fmt: skip
+            "event_pressure": (
+                ("event",),
+                np.array([e.pressure for _, e in ev_rows], dtype=float),
+                {"units": "MPa"},
+            ),
+            "event_volume": (
+                ("event",),
+                np.array([e.volume for _, e in ev_rows], dtype=float),
+                {"units": "mm^3"},
+            ),
+            "event_detected_state": (
+                ("event",),
+                np.array([e.detected for _, e in ev_rows], dtype=float),
+                {
+                    "long_name": "integrator state at detection: pressure "
+                    "(MPa) for onsets, volume (mm^3) otherwise"
+                },
+            ),
+        },
         coords={
             "frequency": ("frequency", f, {"units": "Hz"}),
             "node": ("node", np.array(results[0].node_names, dtype=object)),

@@ -268,8 +268,12 @@ def build_law(table: dict, name: str) -> PVLaw:
         raise SettingsError(f"{name}.file must be a path string, got {table['file']!r}")
     path = resolve_path(table["file"])
     tol = check_range(f"{name}.fold_tolerance", table["fold_tolerance"], 0.0)
-    key = (str(path.resolve()) if path.exists() else str(path), tol, table["pressure_var"],
-           table["volume_var"])  # fmt: skip
+    key = (
+        str(path.resolve()) if path.exists() else str(path),
+        tol,
+        table["pressure_var"],
+        table["volume_var"],
+    )
     if key not in _LAW_CACHE or not path.exists():
         if path.suffix.lower() == ".csv":
             law = read_law(path, fold_tolerance=tol)
@@ -325,7 +329,9 @@ def parse_network(scene: dict) -> Network:
         check_keys(where, t, list(DEFAULTS["node"]) + ["law"])
         n_act = _int(f"{where}.actuators", t["actuators"], 0)
         dead = check_range(f"{where}.dead_volume", t["dead_volume"], 0.0)
-        p0 = check_range(f"{where}.initial_pressure", t["initial_pressure"], -gas.p_atm, low_open=True)
+        p0 = check_range(
+            f"{where}.initial_pressure", t["initial_pressure"], -gas.p_atm, low_open=True
+        )
         law = None
         if n_act > 0:
             if "law" in t:
@@ -339,7 +345,9 @@ def parse_network(scene: dict) -> Network:
         branch = 0
         if t["initial_branch"] is not None:
             names = law.names if law else ["rest"]
-            branch = names.index(check_choice(f"{where}.initial_branch", t["initial_branch"], names))
+            branch = names.index(
+                check_choice(f"{where}.initial_branch", t["initial_branch"], names)
+            )
         if law is not None and not (law.p_lo[branch] <= p0 <= law.p_hi[branch]):
             raise SettingsError(
                 f"{where}.initial_pressure = {p0} MPa is outside branch "
@@ -382,8 +390,16 @@ def parse_network(scene: dict) -> Network:
         if k > 0 and gas.linearised:
             raise SettingsError(f"[{where}]: loss_coefficient > 0 is not linear; gas.linearised")
         edges.append(
-            Edge(name, ends[0], ends[1], geo["resistance"], k, geo["area"],
-                 geo["hydraulic_diameter"], geo["shape"])  # fmt: skip
+            Edge(
+                name,
+                ends[0],
+                ends[1],
+                geo["resistance"],
+                k,
+                geo["area"],
+                geo["hydraulic_diameter"],
+                geo["shape"],
+            )
         )
         resolved["edges"][name] = dict(t) | {"resistance_MPa_s_per_mm3": geo["resistance"]}
 
@@ -477,8 +493,9 @@ def parse_network(scene: dict) -> Network:
         plots=_bool("outputs.plots", o["plots"]),
         plot_cycles=_int("outputs.plot_cycles", o["plot_cycles"], 1),
         cutoff=_bool("outputs.cutoff", o["cutoff"]),
-        cutoff_fraction=check_range("outputs.cutoff_fraction", o["cutoff_fraction"], 0.0, 1.0,
-                                    low_open=True),  # fmt: skip
+        cutoff_fraction=check_range(
+            "outputs.cutoff_fraction", o["cutoff_fraction"], 0.0, 1.0, low_open=True
+        ),
         cutoff_max_frequency=check_range(
             "outputs.cutoff_max_frequency", o["cutoff_max_frequency"], 0.0, low_open=True
         ),

@@ -68,6 +68,7 @@ class Event:
     branch_to: str
     pressure: float  # MPa gauge
     volume: float  # mm^3, one actuator
+    detected: float = math.nan  # the integrator's state at detection (p for onsets, else V)
 
     def as_dict(self) -> dict:
         """JSON-friendly copy."""
@@ -79,6 +80,7 @@ class Event:
             "to": self.branch_to,
             "pressure_MPa": self.pressure,
             "volume_mm3": self.volume,
+            "detected_state": self.detected,
         }
 
 
@@ -174,7 +176,7 @@ class NetworkModel:
         return y[i], math.inf
 
     def stored(self, i: int, p: float, v: float) -> float:
-        """q = m R T of node ``i`` at gauge pressure p and actuator volume v (MPa mm^3)."""
+        """Stored q = m R T of node ``i`` at gauge pressure p, actuator volume v (MPa mm^3)."""
         gas_v = self.n_act[i] * v + self.v_dead[i]
         if self.lin:
             return self.p_atm * gas_v + p * self.v_ref[i]
@@ -196,7 +198,13 @@ class NetworkModel:
     def make_rhs(self, modes, p_fun):
         """The right-hand side f(t, y) for fixed ``modes`` and supply setpoint ``p_fun``."""
         n, patm, lin = self.n, self.p_atm, self.lin
-        edges, laws, n_act, v_dead, v_ref = self.edges, self.laws, self.n_act, self.v_dead, self.v_ref
+        edges, laws, n_act, v_dead, v_ref = (
+            self.edges,
+            self.laws,
+            self.n_act,
+            self.v_dead,
+            self.v_ref,
+        )
         i_in, i_out, i_work, i_reg, lag = self.i_in, self.i_out, self.i_work, self.i_reg, self.lag
         size = self.size
 
@@ -284,6 +292,7 @@ class NetworkModel:
     def transition(self, action, y, modes, t) -> Event:
         """Apply an event action in place (state y, modes); return the event record."""
         kind, i = action
+        detected = float(y[i])
         law = self.laws[i]
         name = self.net.nodes[i].name
         m = modes[i]
@@ -296,17 +305,21 @@ class NetworkModel:
             modes[i] = (1, k, j, p_star, v_from, v_to)
             y[i] = v_from
             label = "snap-through onset" if up else "snap-back onset"
-            return Event(t, name, label, law.names[k], law.names[j], p_star, v_from)
+            return Event(t, name, label, law.names[k], law.names[j], p_star, v_from, detected)
         _, k, j, p_star, v_from, v_to = m
         up = j > k
         word = "snap-through" if up else "snap-back"
         if kind == "complete":
             modes[i] = (0, j)
             y[i] = p_star
-            return Event(t, name, f"{word} complete", law.names[k], law.names[j], p_star, v_to)
+            return Event(
+                t, name, f"{word} complete", law.names[k], law.names[j], p_star, v_to, detected
+            )
         modes[i] = (0, k)
         y[i] = p_star
-        return Event(t, name, f"{word} aborted", law.names[j], law.names[k], p_star, v_from)
+        return Event(
+            t, name, f"{word} aborted", law.names[j], law.names[k], p_star, v_from, detected
+        )
 
 
 def _event(i: int, level: float, direction: int):
@@ -318,8 +331,9 @@ def _event(i: int, level: float, direction: int):
     return g
 
 
-def simulate(net: Network, frequency: float, cycles: int | None = None,
-             samples_per_cycle: int | None = None) -> RunResult:  # fmt: skip
+def simulate(
+    net: Network, frequency: float, cycles: int | None = None, samples_per_cycle: int | None = None
+) -> RunResult:
     """Integrate the network over ``cycles`` drive periods at ``frequency`` (Hz).
 
     Returns samples on a uniform grid of ``samples_per_cycle`` points per period, the event
@@ -438,7 +452,8 @@ def _assemble(model, net, frequency, samples_t, samples_y, samples_modes, events
         supply = ys[model.i_reg]
     else:
         supply = waveform(net.drive, frequency, t)
-        # the right-continuous waveform; at t = 0 the first piece's value
+        if len(t) > 1:  # the end point belongs to the last piece (left limit at a jump)
+            supply[-1] = waveform(net.drive, frequency, t[-1] - 1e-9 * (t[-1] - t[-2]))[0]
     n_act = np.array(model.n_act, dtype=float)[:, None]
     v_dead = np.array(model.v_dead, dtype=float)[:, None]
     gas_v = n_act * v + v_dead
