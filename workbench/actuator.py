@@ -1,0 +1,717 @@
+r"""The reference actuator scene: inflate and deflate the eccentric dome through its snaps.
+
+Procedure (``workbench run studies/scenes/eccentric_dome.toml --out DIR``):
+
+1. Mesh the dome (:mod:`geometry`), full or half (mirror plane y = 0) model; clamp the base
+   ring, u_y = 0 on the mirror plane; the tip disc is ``tip_stiffness`` times stiffer (the pillar
+   glued on it).
+2. Trace the quasi-static equilibrium path from rest by pseudo-arc-length on (u, p)
+   (:mod:`workbench.arclength`), through every pressure and volume limit point, until the cavity
+   volume has grown by ``loading.volume_change``; the last point lands exactly there under
+   volume control.
+3. At every state: cavity pressure and volume, the pillar tip (rigid extension of the tip disc:
+   best-fit rigid motion of the tip disc's upper face, applied to the pillar axis), its tilt,
+   the mean equivalent strain of the two flanks, the stored energy, Newton iterations, time.
+4. For each loading device (pressure, volume, gas with a dead volume) the loading and unloading
+   are derived from the traced path (:mod:`workbench.hysteresis`): jump points, snap-through and
+   snap-back pressures, W_in, W_out, H, and the pillar-tip loop with its swept area.
+
+The equilibrium path is traced once and is the same for inflation and deflation (a
+hyperelastic model is conservative); the loop of each device comes from its jumps. Branches
+that bifurcate from the traced one (symmetry breaking) are not followed: see the README.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from workbench import MBAR, __version__
+from workbench.arclength import ArcLengthFollower, ArcLengthSettings
+from workbench.cavity import P_ATM, VolumeControl
+from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.hysteresis import along_path, device_cycle, loop_area
+from workbench.log import info
+from workbench.materials import NeoHookean
+from workbench.problem import CavityProblem, Formulation
+
+SCENE_TABLES = [
+    "scene",
+    "geometry",
+    "mesh",
+    "model",
+    "material",
+    "loading",
+    "path",
+    "solver",
+    "outputs",
+    "fidelity",
+]
+
+# The paper's numbers (Li et al.; see shared/REFERENCE.md), for the printed comparison.
+PAPER = {
+    "snap_through_pressure_mbar": {"simulation": 41.0, "experiment": 36.0},
+    "snap_back_pressure_mbar": {"simulation": 0.0, "experiment": 0.0},
+    "hysteresis_ratio": {"simulation": 0.366},
+    "W_in_mJ": {"simulation": 3.201},
+    "W_out_mJ": {"simulation": 3.201 - 1.171},
+    "swept_area_mm2": {"simulation": 28.647, "experiment": 28.144},
+    "tip_extent_x_mm": {"simulation": 8.0},
+    "tip_extent_y_mm": {"simulation": 5.0},
+}
+
+
+@dataclass
+class ActuatorSettings:
+    """The resolved actuator scene (mm, MPa, s).
+
+    Attributes:
+        geometry: Dome parameters (``[geometry]``).
+        mesh: Mesh options (``[mesh]``).
+        variant: ``"half"`` (mirror plane y = 0) or ``"full"``.
+        formulation: Discretisation (``[model] formulation, degree``).
+        material: Neo-Hookean solid (``[material]``).
+        tip_stiffness: Stiffness factor of the tip disc (glued pillar), 1 = same silicone.
+        volume_change: Inflate until V - V0 reaches this (mm^3).
+        first_volume_step: First (volume-controlled) step (mm^3).
+        devices: Devices whose loading/unloading is derived.
+        dead_volume: Gas device: syringe + tubing volume (mm^3).
+        p_atm: Atmospheric pressure (MPa).
+        path: Arc-length step control.
+        length_scale: Displacement unit of the arc-length metric (mm).
+        petsc: PETSc options of the solver (``[solver.petsc]``).
+        fields: Write displacement fields (VTX .bp) for ParaView.
+        frames: Store vertex displacements for pictures (``fields.nc``).
+        error_estimate: Also run a coarser mesh and report Richardson error estimates.
+        coarse_factor: Mesh-size ratio of that coarser run.
+    """
+
+    geometry: object
+    mesh: object
+    variant: str = "half"
+    formulation: Formulation = field(default_factory=Formulation)
+    material: NeoHookean = field(default_factory=NeoHookean)
+    tip_stiffness: float = 100.0
+    volume_change: float = 150.0
+    first_volume_step: float = 0.5
+    devices: tuple[str, ...] = ("pressure", "volume", "gas")
+    dead_volume: float = 400.0
+    p_atm: float = P_ATM
+    path: ArcLengthSettings = field(default_factory=ArcLengthSettings)
+    length_scale: float = 0.1
+    petsc: dict = field(default_factory=dict)
+    fields: bool = True
+    frames: bool = True
+    error_estimate: bool = False
+    coarse_factor: float = 1.5
+
+    @classmethod
+    def from_scene(cls, scene: dict) -> ActuatorSettings:
+        """Validate and resolve a scene dict (TOML tables); unknown keys are errors."""
+        from geometry import DomeGeometry, MeshOptions
+
+        check_keys("<scene file>", scene, SCENE_TABLES)
+        check_keys("scene", scene.get("scene", {}), ["kind", "title"])
+        geometry = DomeGeometry.from_dict(scene.get("geometry", {}))
+        mesh = MeshOptions.from_dict(scene.get("mesh", {}))
+        model = scene.get("model", {})
+        check_keys("model", model, ["variant", "formulation", "degree", "tip_stiffness"])
+        variant = check_choice("model.variant", model.get("variant", "half"), ("half", "full"))
+        formulation = Formulation(
+            kind=model.get("formulation", "mixed"), degree=model.get("degree", mesh.order)
+        )
+        if formulation.degree != mesh.order:
+            raise SettingsError(
+                f"model.degree = {formulation.degree} must equal mesh.order = {mesh.order} "
+                "(curved geometry of the same degree)"
+            )
+        material = NeoHookean.from_dict(scene.get("material", {}))
+        loading = scene.get("loading", {})
+        check_keys(
+            "loading",
+            loading,
+            ["volume_change", "first_volume_step", "devices", "dead_volume", "p_atm"],
+        )
+        devices = tuple(loading.get("devices", ("pressure", "volume", "gas")))
+        for d in devices:
+            check_choice("loading.devices[]", d, ("pressure", "volume", "gas"))
+        path_d = scene.get("path", {})
+        check_keys(
+            "path",
+            path_d,
+            [
+                "length_scale",
+                "max_step",
+                "min_step",
+                "growth",
+                "cut",
+                "easy_iterations",
+                "max_steps",
+                "initial_step",
+            ],
+        )
+        path = ArcLengthSettings(
+            **{k: path_d[k] for k in path_d if k != "length_scale"},
+        )
+        check_range("path.max_step", path.max_step, 0.0, 1e3, low_open=True)
+        check_range("path.max_steps", path.max_steps, 1, 100000)
+        solver = scene.get("solver", {})
+        check_keys("solver", solver, ["petsc"])
+        outputs = scene.get("outputs", {})
+        check_keys("outputs", outputs, ["fields", "frames"])
+        fidelity = scene.get("fidelity", {})
+        check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
+        return cls(
+            geometry=geometry,
+            mesh=mesh,
+            variant=variant,
+            formulation=formulation,
+            material=material,
+            tip_stiffness=check_range(
+                "model.tip_stiffness", model.get("tip_stiffness", 100.0), 1e-3, 1e6
+            ),
+            volume_change=check_range(
+                "loading.volume_change",
+                loading.get("volume_change", 150.0),
+                0.0,
+                1e5,
+                low_open=True,
+            ),
+            first_volume_step=check_range(
+                "loading.first_volume_step",
+                loading.get("first_volume_step", 0.5),
+                0.0,
+                1e3,
+                low_open=True,
+            ),
+            devices=devices,
+            dead_volume=check_range(
+                "loading.dead_volume", loading.get("dead_volume", 400.0), 0.0, 1e7
+            ),
+            p_atm=check_range(
+                "loading.p_atm", loading.get("p_atm", P_ATM), 0.0, 1.0, low_open=True
+            ),
+            path=path,
+            length_scale=check_range(
+                "path.length_scale", path_d.get("length_scale", 0.1), 0.0, 100.0, low_open=True
+            ),
+            petsc=dict(solver.get("petsc", {})),
+            fields=bool(outputs.get("fields", True)),
+            frames=bool(outputs.get("frames", True)),
+            error_estimate=bool(fidelity.get("error_estimate", False)),
+            coarse_factor=check_range(
+                "fidelity.coarse_factor",
+                fidelity.get("coarse_factor", 1.5),
+                1.0,
+                4.0,
+                low_open=True,
+            ),
+        )
+
+
+class ActuatorModel:
+    """The meshed dome, its cavity problem and the per-state quantities of interest.
+
+    Args:
+        comm: Communicator.
+        settings: Resolved scene.
+    """
+
+    def __init__(self, comm: MPI.Comm, settings: ActuatorSettings):
+        from geometry import CLAMP, SHELL, SYMMETRY, TIP, TIP_TOP, WETTED, build_actuator_mesh
+
+        self.comm = comm
+        self.settings = settings
+        t0 = time.perf_counter()
+        mesh_data, self.mesh_info = build_actuator_mesh(
+            comm, settings.geometry, settings.mesh, settings.variant
+        )
+        self.time_mesh = time.perf_counter() - t0
+        mesh = mesh_data.mesh
+        self.mesh = mesh
+        half = settings.variant == "half"
+        factor = 2.0 if half else 1.0
+        dirichlet = [(CLAMP, [0, 1, 2])] + ([(SYMMETRY, [1])] if half else [])
+        t0 = time.perf_counter()
+        self.problem = CavityProblem(
+            comm,
+            mesh,
+            mesh_data.facet_tags,
+            settings.material,
+            wetted_tags=[WETTED],
+            dirichlet=dirichlet,
+            control=VolumeControl(target=0.0),
+            formulation=settings.formulation,
+            wall_volume=self.mesh_info["derived"]["rigid_wall_volume_term"] / factor,
+            symmetry_factor=factor,
+            snes_options=settings.petsc,
+            cell_tags=mesh_data.cell_tags,
+            region_stiffness={TIP: settings.tip_stiffness},
+            name="actuator",
+        )
+        self.time_setup = time.perf_counter() - t0
+        self.rest_volume = self.problem.cavity_volume()
+        self.problem.control.target = self.rest_volume
+
+        # Displacement in its own (collapsed) space, for the QoIs and outputs.
+        pb = self.problem
+        if settings.formulation.kind == "mixed":
+            self.u_space, self._u_map = pb.space.sub(0).collapse()
+        else:
+            self.u_space, self._u_map = pb.space, np.arange(len(pb.state.x.array))
+        self.u = fem.Function(self.u_space, name="displacement")
+        fdim = mesh.topology.dim - 1
+        tip_dofs = fem.locate_dofs_topological(
+            self.u_space, fdim, mesh_data.facet_tags.find(TIP_TOP)
+        )
+        bs = self.u_space.dofmap.index_map_bs
+        n_owned_blocks = self.u_space.dofmap.index_map.size_local
+        self._tip_blocks = tip_dofs[tip_dofs < n_owned_blocks]
+        self._tip_X = self.u_space.tabulate_dof_coordinates()[self._tip_blocks]
+        self._bs = bs
+        derived = self.mesh_info["derived"]
+        self.pillar_base = np.array(derived["pillar"]["base"])
+        self.pillar_tip_ref = np.array(derived["pillar"]["tip"])
+        self.pillar_axis = np.array(derived["pillar"]["axis"])
+
+        # Flank strains: mean equivalent Green-Lagrange strain on x < x_mid and x > x_mid.
+        X = ufl.SpatialCoordinate(mesh)
+        u_ufl = pb.u_ufl
+        F = ufl.Identity(3) + ufl.grad(u_ufl)
+        E = 0.5 * (F.T * F - ufl.Identity(3))
+        E_dev = E - ufl.tr(E) / 3 * ufl.Identity(3)
+        eq = ufl.sqrt(2.0 / 3.0 * ufl.inner(E_dev, E_dev) + 1e-30)
+        x_mid = 0.5 * settings.geometry.s
+        left = ufl.conditional(ufl.lt(X[0], x_mid), 1.0, 0.0)
+        dx = ufl.Measure(
+            "dx", domain=mesh, subdomain_data=mesh_data.cell_tags, metadata={"quadrature_degree": 2}
+        )(SHELL)
+        self._flank_forms = [
+            fem.form(eq * left * dx),
+            fem.form(left * dx),
+            fem.form(eq * (1 - left) * dx),
+            fem.form((1 - left) * dx),
+        ]
+        self._frames: list[np.ndarray] = []
+        self._p1 = None
+
+    def sync_displacement(self) -> None:
+        """Copy the displacement part of the state into :attr:`u`."""
+        self.u.x.array[:] = self.problem.state.x.array[self._u_map]
+        self.u.x.scatter_forward()
+
+    def pillar(self) -> tuple[np.ndarray, float]:
+        """Pillar tip position (mm) and tilt (deg, about y, + when the tip moves to +x).
+
+        The tip disc's upper face moves (nearly) rigidly; its best-fit rotation R and
+        translation (Kabsch) carry the pillar axis: tip = c + R (tip_ref - C).
+        """
+        self.sync_displacement()
+        u = self.u.x.array.reshape(-1, self._bs)[self._tip_blocks]
+        X_all = self.comm.gather(self._tip_X, root=0)
+        x_all = self.comm.gather(self._tip_X + u, root=0)
+        result = None
+        if self.comm.rank == 0:
+            X = np.concatenate(X_all)
+            x = np.concatenate(x_all)
+            if self.settings.variant == "half":  # mirror the half face: the fit sees the whole disc
+                mirror = np.array([1.0, -1.0, 1.0])
+                X, x = np.vstack([X, X * mirror]), np.vstack([x, x * mirror])
+            C, c = X.mean(axis=0), x.mean(axis=0)
+            H = (X - C).T @ (x - c)
+            U, _, Vt = np.linalg.svd(H)
+            d = np.sign(np.linalg.det(Vt.T @ U.T))
+            R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+            tip = c + R @ (self.pillar_tip_ref - C)
+            axis = R @ self.pillar_axis
+            tilt = math.degrees(math.atan2(axis[0], axis[2]))
+            result = (tip, tilt)
+        return self.comm.bcast(result, root=0)
+
+    def flank_strains(self) -> tuple[float, float]:
+        """Mean equivalent strain of the shallow (x < x_mid) and steep (x > x_mid) flank."""
+        vals = [self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in self._flank_forms]
+        return vals[0] / vals[1], vals[2] / vals[3]
+
+    def store_frame(self) -> None:
+        """Keep the vertex displacement of this state (rank 0 gathers) for pictures."""
+        from dolfinx import fem as _fem
+
+        if self._p1 is None:
+            self._p1 = _fem.functionspace(self.mesh, ("Lagrange", 1, (3,)))
+            self._p1_u = _fem.Function(self._p1)
+        self.sync_displacement()
+        self._p1_u.interpolate(self.u)
+        imap = self._p1.dofmap.index_map
+        n = imap.size_local
+        values = self._p1_u.x.array.reshape(-1, 3)[:n]
+        glob = imap.local_to_global(np.arange(n, dtype=np.int32))
+        parts = self.comm.gather((glob, values), root=0)
+        if self.comm.rank == 0:
+            total = imap.size_global
+            out = np.zeros((total, 3))
+            for g, v in parts:
+                out[g] = v
+            self._frames.append(out)
+
+    def frame_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Vertex coordinates and tetrahedra (global P1 numbering) on rank 0."""
+        imap = self._p1.dofmap.index_map
+        n = imap.size_local
+        coords = self._p1.tabulate_dof_coordinates()[:n]
+        glob = imap.local_to_global(np.arange(n, dtype=np.int32))
+        num_cells = self.mesh.topology.index_map(3).size_local
+        cells = self._p1.dofmap.list[:num_cells]
+        cells_glob = imap.local_to_global(cells.ravel()).reshape(cells.shape)
+        parts = self.comm.gather((glob, coords, cells_glob), root=0)
+        if self.comm.rank != 0:
+            return None
+        out = np.zeros((imap.size_global, 3))
+        for g, c, _ in parts:
+            out[g] = c
+        return out, np.concatenate([p[2] for p in parts])
+
+
+def trace(
+    comm: MPI.Comm, settings: ActuatorSettings, show_progress: bool = True, out: Path | None = None
+) -> dict:
+    """Build the model, trace the path and derive every device's cycle. Same dict on all ranks."""
+    t_start = time.perf_counter()
+    model = ActuatorModel(comm, settings)
+    pb = model.problem
+    v0 = model.rest_volume
+    records: list[dict] = []
+    writer = None
+    if settings.fields and out is not None:
+        from dolfinx.io import VTXWriter
+
+        writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
+
+    def observe(problem, point) -> None:
+        tip, tilt = model.pillar()
+        left, right = model.flank_strains()
+        records.append(
+            {
+                "cavity_volume": point.volume,
+                "pressure": point.pressure,
+                "arc_length": point.control,
+                "newton_iterations": point.iterations,
+                "step_wall_time": point.wall_time,
+                "pillar_tip_x": tip[0],
+                "pillar_tip_y": tip[1],
+                "pillar_tip_z": tip[2],
+                "tilt_deg": tilt,
+                "flank_strain_shallow": left,
+                "flank_strain_steep": right,
+                "strain_energy": problem.strain_energy(),
+            }
+        )
+        if settings.frames:
+            model.store_frame()
+        if writer is not None:
+            writer.write(float(len(records)))
+        info(
+            comm,
+            f"  step {len(records):3d}: V - V0 = {point.volume - v0:9.4f} mm^3, "
+            f"p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
+            f"tilt = {tilt:6.2f} deg, {point.iterations} its",
+        )
+
+    observe(pb, _rest_point(pb))
+    follower = ArcLengthFollower(
+        pb, settings.length_scale, settings.path, on_point=observe, show_progress=show_progress
+    )
+    target = v0 + settings.volume_change
+    t0 = time.perf_counter()
+    path = follower.trace(
+        settings.first_volume_step,
+        stop=lambda pt: pt.volume >= target,
+        progress_total=settings.volume_change,
+        progress_value=lambda pt: max(0.0, min(pt.volume - v0, settings.volume_change)),
+    )
+    if path.status == "complete":
+        # Land exactly on the requested volume (V is increasing there).
+        records.pop()
+        if settings.frames and comm.rank == 0:
+            model._frames.pop()
+        pb.control = VolumeControl(target=target)
+        t1 = time.perf_counter()
+        result = pb.solve()
+        if result.converged:
+            point = _rest_point(pb)
+            point.iterations, point.wall_time = result.iterations, time.perf_counter() - t1
+            point.control = path.points[-1].control
+            observe(pb, point)
+    t_path = time.perf_counter() - t0
+    if writer is not None:
+        writer.close()
+
+    arrays = {k: np.array([r[k] for r in records]) for k in records[0]}
+    cycles = {}
+    for device in settings.devices:
+        cycles[device] = device_cycle(
+            arrays["cavity_volume"],
+            arrays["pressure"],
+            device,
+            dead_volume=settings.dead_volume,
+            p_atm=settings.p_atm,
+        )
+    timings = pb.system.timings
+    result = {
+        "arrays": arrays,
+        "cycles": cycles,
+        "status": path.status,
+        "message": path.message,
+        "rest_volume": v0,
+        "dofs": pb.num_dofs(),
+        "cells": int(model.mesh_info["quality"]["n_cells"]),
+        "mesh_info": model.mesh_info,
+        "time_mesh_s": model.time_mesh,
+        "time_setup_s": model.time_setup,
+        "time_path_s": t_path,
+        "time_total_s": time.perf_counter() - t_start,
+        "newton_iterations": int(timings.iterations),
+        "time_residual_s": timings.residual,
+        "time_jacobian_s": timings.jacobian,
+        "time_linear_solve_s": timings.linear_solve,
+        "ranks": comm.size,
+        "model": model,
+    }
+    return result
+
+
+def _rest_point(pb):
+    from workbench.stepping import PathPoint
+
+    return PathPoint(0.0, pb.cavity_volume(), pb.cavity_pressure(), 0, 0.0, True, "volume")
+
+
+def device_qois(result: dict, device: str) -> dict:
+    """Thresholds, work, H and the pillar loop of one device (mbar, mJ, mm, mm^2)."""
+    cycle = result["cycles"][device]
+    a = result["arrays"]
+    positions = np.concatenate([cycle.loading_positions, cycle.unloading_positions])
+    x = along_path(a["pillar_tip_x"], positions)
+    z = along_path(a["pillar_tip_z"], positions)
+    st, sb = cycle.snap_through_pressure, cycle.snap_back_pressure
+    return {
+        "device": device,
+        "snap_through_pressure_mbar": None if st is None else st / MBAR,
+        "snap_back_pressure_mbar": None if sb is None else sb / MBAR,
+        "hysteresis_ratio": cycle.hysteresis_ratio,
+        "W_in_mJ": cycle.work_in,
+        "W_out_mJ": cycle.work_out,
+        "swept_area_mm2": abs(loop_area(x, z)),
+        "tip_extent_x_mm": float(np.ptp(a["pillar_tip_x"])),
+        "tip_extent_y_mm": float(np.ptp(a["pillar_tip_z"])),
+        "jumps": [asdict(j) for j in cycle.jumps],
+        "complete": cycle.complete,
+    }
+
+
+QOI_KEYS = (
+    "snap_through_pressure_mbar",
+    "snap_back_pressure_mbar",
+    "hysteresis_ratio",
+    "W_in_mJ",
+    "W_out_mJ",
+    "swept_area_mm2",
+    "tip_extent_x_mm",
+    "tip_extent_y_mm",
+)
+
+
+def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = None) -> dict:
+    """summary.json: per-device QoIs (with error estimates when a coarse run is given)."""
+    devices = {}
+    for device in settings.devices:
+        q = device_qois(result, device)
+        if coarse is not None:
+            qc = device_qois(coarse, device)
+            ratio = settings.coarse_factor
+            estimates = {}
+            for key in QOI_KEYS:
+                if q[key] is None or qc[key] is None:
+                    estimates[key] = None
+                    continue
+                # Richardson, order 2 in h: e ~ |Q_h - Q_rh| / (r^2 - 1).
+                estimates[key] = abs(q[key] - qc[key]) / (ratio**2 - 1.0)
+            q["error_estimate"] = estimates
+        devices[device] = q
+    primary = "gas" if "gas" in devices else settings.devices[0]
+    return {
+        "scene": "actuator",
+        "code_version": __version__,
+        "primary_device": primary,
+        **{k: devices[primary][k] for k in QOI_KEYS},
+        "error_estimate": devices[primary].get("error_estimate"),
+        "devices": devices,
+        "status": result["status"],
+        "message": result["message"],
+        "dofs": result["dofs"],
+        "cells": result["cells"],
+        "steps": len(result["arrays"]["pressure"]),
+        "newton_iterations": result["newton_iterations"],
+        "wall_time_s": result["time_total_s"],
+        "time_mesh_s": result["time_mesh_s"],
+        "time_setup_s": result["time_setup_s"],
+        "time_path_s": result["time_path_s"],
+        "time_jacobian_s": result["time_jacobian_s"],
+        "time_linear_solve_s": result["time_linear_solve_s"],
+        "ranks": result["ranks"],
+        "paper": PAPER,
+    }
+
+
+def comparison_table(summary: dict) -> str:
+    """The printed comparison with the paper (ours, paper simulation, paper experiment)."""
+    lines = [
+        f"{'quantity':30s} {'workbench':>12s} {'+-est.':>9s} {'paper sim':>10s} {'paper exp':>10s}"
+        f" {'diff vs sim':>12s}"
+    ]
+    est = summary.get("error_estimate") or {}
+    for key in QOI_KEYS:
+        ours = summary.get(key)
+        ref = PAPER[key]
+        sim, expt = ref.get("simulation"), ref.get("experiment")
+
+        def fmt(v, w=10):
+            return f"{'-':>{w}s}" if v is None else f"{v:{w}.3f}"
+
+        diff = "-" if ours is None or sim is None else f"{ours - sim:+.3f}"
+        lines.append(
+            f"{key:30s} {fmt(ours, 12)} {fmt(est.get(key), 9)} {fmt(sim)} {fmt(expt)} {diff:>12s}"
+        )
+    return "\n".join(lines)
+
+
+def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out: Path) -> None:
+    """results.nc (per-step arrays, device paths), summary.json, fields.nc (rank 0, atomic)."""
+    model = result["model"]
+    mesh_arrays = model.frame_mesh() if model.settings.frames else None
+    if comm.rank != 0:
+        return
+    import xarray as xr
+
+    out.mkdir(parents=True, exist_ok=True)
+    a = result["arrays"]
+    data = {k: ("step", v) for k, v in a.items()}
+    data["pressure_mbar"] = ("step", a["pressure"] / MBAR)
+    data["volume_change"] = ("step", a["cavity_volume"] - result["rest_volume"])
+    for device, cycle in result["cycles"].items():
+        n = len(a["pressure"])
+        on_branch = np.zeros(n, dtype=np.int8)
+        for positions in (cycle.loading_positions, cycle.unloading_positions):
+            whole = positions[np.isclose(positions, np.round(positions))].astype(int)
+            on_branch[whole] = 1
+        data[f"stable_under_{device}"] = ("step", on_branch)
+        for phase in ("loading", "unloading"):
+            dim = f"{device}_{phase}"
+            data[f"{dim}_volume"] = (dim, getattr(cycle, f"{phase}_volume"))
+            data[f"{dim}_pressure"] = (dim, getattr(cycle, f"{phase}_pressure"))
+            data[f"{dim}_position"] = (dim, getattr(cycle, f"{phase}_positions"))
+    ds = xr.Dataset(data)
+    for name, unit in (
+        ("cavity_volume", "mm^3"),
+        ("pressure", "MPa"),
+        ("pressure_mbar", "mbar"),
+        ("pillar_tip_x", "mm"),
+        ("pillar_tip_z", "mm"),
+        ("tilt_deg", "deg"),
+        ("strain_energy", "mJ"),
+        ("step_wall_time", "s"),
+    ):
+        ds[name].attrs["units"] = unit
+    ds["stable_under_pressure"].attrs["meaning"] = (
+        "1 where the device's loading or unloading passes"
+    )
+    ds.attrs["scene"] = json.dumps(scene)
+    ds.attrs["code_version"] = __version__
+    ds.attrs["rest_volume_mm3"] = result["rest_volume"]
+    ds.attrs["summary"] = json.dumps(_jsonable(summary))
+    _atomic_netcdf(ds, out / "results.nc")
+    if mesh_arrays is not None and model._frames:
+        coords, cells = mesh_arrays
+        fields_ds = xr.Dataset(
+            {
+                "coordinates": (("vertex", "xyz"), coords),
+                "cells": (("cell", "corner"), cells.astype(np.int64)),
+                "displacement": (("step", "vertex", "xyz"), np.array(model._frames)),
+                "cavity_volume": ("step", a["cavity_volume"]),
+                "pressure_mbar": ("step", a["pressure"] / MBAR),
+            },
+            attrs={"variant": model.settings.variant},
+        )
+        _atomic_netcdf(fields_ds, out / "fields.nc")
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(_jsonable(summary), indent=1))
+    tmp.replace(out / "summary.json")
+
+
+def _atomic_netcdf(ds, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    ds.to_netcdf(tmp, engine="h5netcdf")
+    tmp.replace(path)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return obj
+
+
+def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> int:
+    """``workbench run`` for ``kind = "actuator"``: trace, summarise, write, plot, compare."""
+    from dataclasses import replace
+
+    settings = ActuatorSettings.from_scene(scene)
+    out = Path(out)
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    info(
+        comm,
+        f"actuator scene: {settings.variant} model, s = {settings.geometry.s} mm, "
+        f"t = {settings.geometry.t} mm, mesh {settings.mesh.size} mm, {settings.formulation.kind}",
+    )
+    result = trace(comm, settings, show_progress=progress, out=out)
+    coarse = None
+    if settings.error_estimate:
+        coarse_settings = replace(
+            settings,
+            mesh=replace(settings.mesh, size=settings.mesh.size * settings.coarse_factor),
+            fields=False,
+            frames=False,
+        )
+        info(comm, f"error estimate: coarse run at mesh size {coarse_settings.mesh.size} mm")
+        coarse = trace(comm, coarse_settings, show_progress=progress)
+    summary = summarize(result, settings, coarse)
+    write_results(comm, result, summary, scene, out)
+    if comm.rank == 0:
+        from postprocess.actuator import plot_actuator
+
+        plot_actuator(out)
+    info(
+        comm,
+        f"{result['status']}: {result['dofs']} dofs, {summary['steps']} states, "
+        f"{result['newton_iterations']} Newton its, {summary['wall_time_s']:.1f} s",
+    )
+    if result["message"]:
+        info(comm, result["message"])
+    info(comm, "comparison with the paper (primary device: " + summary["primary_device"] + ")")
+    info(comm, comparison_table(summary))
+    return 0 if result["status"] == "complete" else 1
