@@ -3,7 +3,9 @@
 The pattern is always the same: initialise gmsh on ``rank`` of ``comm`` only, let a ``build``
 callable create and mesh the current gmsh model there and return an info dict (physical-group
 tags, derived values, quality report, ...), convert with ``dolfinx.io.gmsh.model_to_mesh`` on
-every rank (collective), broadcast the info dict, and finalise gmsh.
+every rank (collective), broadcast the info dict, and finalise gmsh (if this call initialised
+it; a caller that initialised gmsh itself keeps its session). A failure in ``build`` is raised
+on every rank (the original exception on the gmsh rank), so no rank hangs in a collective.
 
 ``import workbench`` must precede this module's dolfinx imports (it does, through the package).
 """
@@ -44,6 +46,7 @@ def dolfinx_mesh_from_gmsh(
             gmsh.option.setNumber("General.Terminal", 0)
         try:
             info = build()
+            _check_no_stray_nodes()
         except Exception as exc:  # re-raised on every rank below, so nobody hangs
             error = f"{type(exc).__name__}: {exc}"
             saved = exc
@@ -63,3 +66,30 @@ def dolfinx_mesh_from_gmsh(
             gmsh.finalize()
     info = comm.bcast(info, root=rank)
     return mesh_data, info
+
+
+def _check_no_stray_nodes() -> None:
+    """Raise if the gmsh mesh has nodes that no cell uses (DOLFINx 0.11 aborts on them).
+
+    Cells are the elements of the highest dimension present. Stray nodes come from CAD
+    entities outside the meshed cells, e.g. the control points of a B-spline surface left in
+    the model.
+    """
+    import numpy as np
+
+    tdim = max(d for d in range(4) if len(gmsh.model.mesh.getElements(d)[0]))
+    tags, _, _ = gmsh.model.mesh.getNodes()
+    used = [np.asarray(n) for n in gmsh.model.mesh.getElements(tdim)[2]]
+    used = np.unique(np.concatenate(used)) if used else np.zeros(0)
+    if used.size != np.unique(tags).size:
+        stray = [
+            e
+            for d in range(tdim)
+            for e in gmsh.model.getEntities(d)
+            if len(gmsh.model.mesh.getNodes(*e)[0])
+            and not np.isin(gmsh.model.mesh.getNodes(*e)[0], used).all()
+        ]
+        raise RuntimeError(
+            f"{np.unique(tags).size - used.size} mesh nodes are not in any {tdim}-cell "
+            f"(stray entities {stray[:10]}); remove them before model_to_mesh"
+        )

@@ -1,0 +1,364 @@
+"""Actuator parameters (paper Table 1) and mesh options, with validation and derived values.
+
+Units mm, t (tonne), s. Every check runs before any gmsh call and raises
+:class:`workbench.config.SettingsError` naming the parameter (``geometry.<name>`` /
+``mesh.<name>``), its value and the admissible range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from functools import cached_property
+from typing import Any
+
+from geometry.shape import MidSurface, concentric_bowl_volume, sheet_integrals
+from workbench.config import SettingsError, check_choice, check_keys, check_range
+
+VARIANTS = ("full", "half", "axisymmetric")
+"""Mesh variants: full 3D, half 3D (y >= 0, mirror plane y = 0), axisymmetric meridian (2D)."""
+
+FOLD_MARGIN_PER_T = 2.0
+"""|s| <= (D - d)/2 - FOLD_MARGIN_PER_T * t: keeps the steep flank's smallest radius of
+curvature >= about t (see :mod:`geometry.shape`)."""
+
+SIZE_LIMIT_PER_T = {1: 1.0, 2: 2.5}
+"""Largest admissible ``mesh.size / t`` by element order (in-plane size over thickness)."""
+
+SMOOTH_SIL_950_DENSITY = 1.24e-9
+"""Density of Smooth-Sil 950 in t/mm^3 (1.24 g/cm^3)."""
+
+
+def _range(name: str, value: Any, low=None, high=None, why: str = "", **kw) -> float:
+    """check_range with a reason appended to the message."""
+    try:
+        return check_range(name, value, low, high, **kw)
+    except SettingsError as exc:
+        raise SettingsError(f"{exc}{f' ({why})' if why else ''}") from None
+
+
+@dataclass(frozen=True)
+class DomeGeometry:
+    """Eccentric snapping dome (paper Table 1), mm.
+
+    Conventions: base (clamp) circle of the mid-surface in z = 0, centred at the origin; the
+    dome bulges downwards into the support chamber; the tip disc's mid-plane is z = -h, its
+    centre at (s, 0, -h), so the steep flank is on the +x side and the shallow (weaker) flank
+    on the -x side; the chamber floor is at z = -chamber_depth; the pillar stands on the tip
+    disc's upper face and points to +z.
+
+    Attributes:
+        D: Base (clamp) circle diameter of the mid-surface.
+        h: Depth of the tip disc mid-plane below the base plane (shell height).
+        d: Tip disc diameter (flat part, mid-surface).
+        t: Shell thickness (uniform, normal to the mid-surface).
+        s: Offset of the tip centre along +x (negative: along -x).
+        chamber_depth: Depth of the rigid support chamber below z = 0.
+        chamber_clearance: Radial gap between the base circle and the rigid chamber wall
+            (chamber radius D/2 + chamber_clearance); must clear the wetted surface's edge.
+        H: Pillar (tip) length, from the tip disc's upper face.
+        pillar_diameter: Pillar diameter (for a meshed soft pillar and the preview).
+        pillar: ``"rigid"`` (not meshed: a reference point with axis, the paper's model) or
+            ``"soft"`` (meshed cylinder, own volume group).
+        tip_extra_thickness: Extra tip disc thickness added on its upper (pillar) side; the
+            tip disc is t + tip_extra_thickness thick.
+        density: Mass density (t/mm^3); Smooth-Sil 950 is 1.24e-9.
+    """
+
+    D: float = 10.0
+    h: float = 3.0
+    d: float = 3.0
+    t: float = 0.2
+    s: float = 2.0
+    chamber_depth: float = 3.5
+    chamber_clearance: float = 0.25
+    H: float = 5.0
+    pillar_diameter: float = 2.0
+    pillar: str = "rigid"
+    tip_extra_thickness: float = 0.0
+    density: float = SMOOTH_SIL_950_DENSITY
+
+    # -- settings I/O ------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> DomeGeometry:
+        """From a ``[geometry]`` table; unknown keys are rejected, missing keys default."""
+        d = dict(d or {})
+        check_keys("geometry", d, [f.name for f in fields(cls)])
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        """As a ``[geometry]`` table."""
+        return asdict(self)
+
+    # -- validation -----------------------------------------------------------------
+    def validate(self) -> DomeGeometry:
+        """Check every parameter; raise SettingsError naming the first bad one."""
+        g = "geometry."
+        D = _range(g + "D", self.D, 0.0, low_open=True)
+        h = _range(g + "h", self.h, 0.0, low_open=True)
+        t = _range(g + "t", self.t, 0.0, h, low_open=True, high_open=True, why="t < h")
+        d = _range(
+            g + "d",
+            self.d,
+            0.0,
+            D - 2 * FOLD_MARGIN_PER_T * t,
+            low_open=True,
+            high_open=True,
+            why="d < D - 4 t leaves room for the flanks",
+        )
+        smax = 0.5 * (D - d) - FOLD_MARGIN_PER_T * t
+        _range(
+            g + "s",
+            self.s,
+            -smax,
+            smax,
+            why="|s| <= (D - d)/2 - 2 t keeps the steep flank's radius of curvature >= ~t, "
+            "so its offsets do not fold",
+        )
+        depth = _range(g + "chamber_depth", self.chamber_depth, 0.0, low_open=True)
+        _range(
+            g + "h",
+            self.h,
+            t,
+            depth - 0.5 * t,
+            low_open=True,
+            high_open=True,
+            why="the tip's lower face (z = -h - t/2) must stay above the chamber floor",
+        )
+        _range(
+            g + "tip_extra_thickness",
+            self.tip_extra_thickness,
+            0.0,
+            self.h - 0.5 * t,
+            high_open=True,
+            why="the tip disc's upper face must stay below the clamp plane",
+        )
+        _range(g + "H", self.H, 0.0, low_open=True)
+        _range(
+            g + "pillar_diameter", self.pillar_diameter, 0.0, d, low_open=True, why="pillar <= tip"
+        )
+        check_choice(g + "pillar", self.pillar, ("rigid", "soft"))
+        _range(g + "density", self.density, 0.0, low_open=True)
+        need = math.ceil((self._wetted["edge_radius_max"] - 0.5 * D) * 1e4) / 1e4
+        _range(
+            g + "chamber_clearance",
+            self.chamber_clearance,
+            need,
+            why="the chamber wall must enclose the wetted surface's edge at the clamp plane",
+        )
+        return self
+
+    # -- derived geometry --------------------------------------------------------------
+    @property
+    def R(self) -> float:
+        """Base circle radius D/2."""
+        return 0.5 * self.D
+
+    @property
+    def a(self) -> float:
+        """Tip disc radius d/2."""
+        return 0.5 * self.d
+
+    @property
+    def tip_thickness(self) -> float:
+        """Tip disc thickness t + tip_extra_thickness."""
+        return self.t + self.tip_extra_thickness
+
+    @property
+    def s_max(self) -> float:
+        """Largest admissible |s|: (D - d)/2 - 2 t."""
+        return 0.5 * (self.D - self.d) - FOLD_MARGIN_PER_T * self.t
+
+    @property
+    def chamber_radius(self) -> float:
+        """Radius of the rigid chamber wall, D/2 + chamber_clearance."""
+        return self.R + self.chamber_clearance
+
+    @property
+    def mid_surface(self) -> MidSurface:
+        """The exact mid-surface patch (:class:`geometry.shape.MidSurface`)."""
+        return MidSurface(self.R, self.a, self.h, self.s)
+
+    @property
+    def tip_centre(self) -> tuple[float, float, float]:
+        """Centre of the tip disc's mid-plane, (s, 0, -h)."""
+        return (self.s, 0.0, -self.h)
+
+    @property
+    def tip_top_z(self) -> float:
+        """Z of the tip disc's upper face, -h + t/2 + tip_extra_thickness."""
+        return -self.h + 0.5 * self.t + self.tip_extra_thickness
+
+    @property
+    def pillar_base(self) -> tuple[float, float, float]:
+        """Pillar base point: centre of the tip disc's upper face (reference configuration)."""
+        return (self.s, 0.0, self.tip_top_z)
+
+    @property
+    def pillar_axis(self) -> tuple[float, float, float]:
+        """Unit pillar axis in the reference configuration (+z)."""
+        return (0.0, 0.0, 1.0)
+
+    @property
+    def pillar_tip(self) -> tuple[float, float, float]:
+        """Pillar tip point in the reference configuration: base + H axis."""
+        return (self.s, 0.0, self.tip_top_z + self.H)
+
+    @cached_property
+    def _wetted(self) -> dict[str, float]:
+        return sheet_integrals(self.mid_surface, +0.5 * self.t)
+
+    @cached_property
+    def _outer(self) -> dict[str, float]:
+        return sheet_integrals(self.mid_surface, -0.5 * self.t)
+
+    def rigid_wall_volume_term(self) -> float:
+        """V_walls = (1/3) int_walls X . n dA over the rigid chamber walls = pi Rc^2 depth.
+
+        The walls are the cylinder side r = Rc (X . n = Rc, area 2 pi Rc depth) and the floor
+        z = -depth (X . n = depth, area pi Rc^2), n pointing out of the air. Everything that
+        closes the cavity at the top lies in the clamp plane z = 0 (the clamp ring face and
+        the rigid annulus between the wetted edge and the chamber rim), where X . n = 0, so
+        V_walls is exact whatever the clamp ring looks like.
+        """
+        rc = self.chamber_radius
+        return math.pi * rc * rc * self.chamber_depth
+
+    def wetted_bowl_volume(self) -> float:
+        """Volume between the clamp plane and the wetted (lower) surface, tip disc included."""
+        return self._wetted["volume"] + math.pi * self.a**2 * (self.h + 0.5 * self.t)
+
+    def outer_bowl_volume(self) -> float:
+        """Volume between the clamp plane and the outer (upper) surface of flank and disc."""
+        return self._outer["volume"] + math.pi * self.a**2 * (self.h - 0.5 * self.t)
+
+    def cavity_volume(self) -> float:
+        """Reference cavity (air) volume: chamber cylinder minus the wetted bowl."""
+        return self.rigid_wall_volume_term() - self.wetted_bowl_volume()
+
+    def tip_volume(self) -> float:
+        """Material volume of the tip disc (cylinder r <= d/2 through the thickness)."""
+        return math.pi * self.a**2 * self.tip_thickness
+
+    def shell_volume(self) -> float:
+        """Material volume of the dome: flank plus tip disc (pillar excluded)."""
+        return self.wetted_bowl_volume() - self.outer_bowl_volume() + self.tip_extra_volume()
+
+    def tip_extra_volume(self) -> float:
+        """Material added by tip_extra_thickness."""
+        return math.pi * self.a**2 * self.tip_extra_thickness
+
+    def pillar_volume(self) -> float:
+        """Pillar cylinder volume (counts only for a soft, meshed pillar)."""
+        return math.pi * (0.5 * self.pillar_diameter) ** 2 * self.H
+
+    def mass(self) -> float:
+        """Dome mass (t), density times shell volume; plus the pillar if it is soft."""
+        vol = self.shell_volume() + (self.pillar_volume() if self.pillar == "soft" else 0.0)
+        return self.density * vol
+
+    def concentric_closed_form(self) -> dict[str, float] | None:
+        """Closed-form volumes of the concentric torus shape (s = 0 and R - a >= h), else None."""
+        if self.s != 0.0 or self.R - self.a < self.h:
+            return None
+        wet = concentric_bowl_volume(self.R, self.a, self.h, 0.5 * self.t)
+        out = concentric_bowl_volume(self.R, self.a, self.h, -0.5 * self.t)
+        return {
+            "wetted_bowl_volume": wet,
+            "outer_bowl_volume": out,
+            "shell_volume": wet - out + self.tip_extra_volume(),
+            "cavity_volume": self.rigid_wall_volume_term() - wet,
+        }
+
+    def derived(self) -> dict[str, Any]:
+        """Derived values for the model (JSON-friendly)."""
+        return {
+            "R": self.R,
+            "a": self.a,
+            "s_max": self.s_max,
+            "tip_thickness": self.tip_thickness,
+            "chamber_radius": self.chamber_radius,
+            "rigid_wall_volume_term": self.rigid_wall_volume_term(),
+            "cavity_volume": self.cavity_volume(),
+            "wetted_bowl_volume": self.wetted_bowl_volume(),
+            "shell_volume": self.shell_volume(),
+            "tip_volume": self.tip_volume(),
+            "pillar_volume": self.pillar_volume(),
+            "mass": self.mass(),
+            "wetted_area": self._wetted["area"] + math.pi * self.a**2,
+            "outer_area": self._outer["area"] + math.pi * self.a**2,
+            "wetted_edge_radius": [
+                self._wetted["edge_radius_min"],
+                self._wetted["edge_radius_max"],
+            ],
+            "min_mid_curvature_radius": self.mid_surface.min_curvature_radius(),
+            "tip_centre": list(self.tip_centre),
+            "pillar": {
+                "model": self.pillar,
+                "base": list(self.pillar_base),
+                "axis": list(self.pillar_axis),
+                "length": self.H,
+                "tip": list(self.pillar_tip),
+                "diameter": self.pillar_diameter,
+            },
+        }
+
+
+@dataclass(frozen=True)
+class MeshOptions:
+    """Mesh options.
+
+    Attributes:
+        size: Characteristic (in-plane) element size, mm.
+        layers: Elements through the thickness, enforced by n - 1 embedded offset surfaces
+            (>= 2 for order 1; 1 is enough for order 2).
+        order: Element/geometry order: 1 (straight 4-node tets) or 2 (curved 10-node tets).
+        refine_factor: Element size near the clamp edge and the tip edge, as a fraction of
+            ``size`` (1 = no local refinement).
+        refine_distance: Distance (mm, from those edges) over which the size grows back.
+        optimize: Run gmsh's optimiser (Netgen for order 1, high-order optimiser if order 2
+            has elements with a non-positive scaled Jacobian).
+    """
+
+    size: float = 0.3
+    layers: int = 1
+    order: int = 2
+    refine_factor: float = 0.5
+    refine_distance: float = 1.0
+    optimize: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> MeshOptions:
+        """From a ``[mesh]`` table; unknown keys are rejected, missing keys default."""
+        d = dict(d or {})
+        check_keys("mesh", d, [f.name for f in fields(cls)])
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        """As a ``[mesh]`` table."""
+        return asdict(self)
+
+    def validate(self, geometry: DomeGeometry) -> MeshOptions:
+        """Check the options against the geometry's thickness."""
+        m = "mesh."
+        order = check_choice(m + "order", self.order, (1, 2))
+        if isinstance(self.layers, bool) or not isinstance(self.layers, int):
+            raise SettingsError(f"{m}layers must be an integer, got {self.layers!r}")
+        low = 2 if order == 1 else 1
+        _range(m + "layers", self.layers, low, 16, why=f"order {order} needs >= {low} layers")
+        t = float(geometry.t)
+        limit = SIZE_LIMIT_PER_T[order] * t
+        _range(
+            m + "size",
+            self.size,
+            0.0,
+            limit,
+            low_open=True,
+            why=f"at most {SIZE_LIMIT_PER_T[order]:g} t for order {order}",
+        )
+        _range(m + "size", self.size, t / 20.0, why="at least t/20 (a sane mesh)")
+        _range(m + "refine_factor", self.refine_factor, 0.05, 1.0)
+        _range(m + "refine_distance", self.refine_distance, 0.0, low_open=True)
+        if not isinstance(self.optimize, bool):
+            raise SettingsError(f"{m}optimize must be true or false, got {self.optimize!r}")
+        return self

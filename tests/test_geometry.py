@@ -1,0 +1,399 @@
+"""Geometry and meshes of the eccentric dome and the sphere octant (issue 3).
+
+Tolerances are stated at each assertion. Meshes are small (size 0.5 with t = 0.2; a few
+thousand curved tetrahedra) so that the whole file runs in about a minute.
+"""
+
+# isort: off
+import workbench  # noqa: F401  (imports dolfinx_solver, which must precede dolfinx)
+
+# isort: on
+
+import json
+import math
+from types import SimpleNamespace
+
+import gmsh
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from geometry import DomeGeometry, MeshOptions, build_actuator_mesh
+from geometry.dome import measure_thickness, validate
+from geometry.shape import (
+    MidSurface,
+    concentric_bowl_volume,
+    concentric_sheet_area,
+    sheet_integrals,
+)
+from geometry.sphere import INNER, octant_cavity_volume, octant_solid_volume, sphere_octant_mesh
+from workbench.config import SettingsError
+
+COMM = MPI.COMM_SELF
+
+
+def integrals(mesh_data, info):
+    """Shell volume, tip volume, cavity volume (V_walls - 1/3 int X.N) and areas on the mesh."""
+    msh = mesh_data.mesh
+    deg = 2 * info["mesh"]["order"] + 2
+    dx = ufl.Measure(
+        "dx", msh, subdomain_data=mesh_data.cell_tags, metadata={"quadrature_degree": deg}
+    )
+    ds = ufl.Measure(
+        "ds", msh, subdomain_data=mesh_data.facet_tags, metadata={"quadrature_degree": deg}
+    )
+    x = ufl.SpatialCoordinate(msh)
+    n = ufl.FacetNormal(msh)
+    ft, ct = info["facet_tags"], info["cell_tags"]
+
+    def integrate(form):
+        return msh.comm.allreduce(fem.assemble_scalar(fem.form(form)), op=MPI.SUM)
+
+    vwalls = info["derived"]["rigid_wall_volume_term"]
+    if info["gdim"] == 3:
+        return {
+            "shell": integrate(1.0 * dx),
+            "tip": integrate(1.0 * dx(ct["tip"])),
+            "bowl": integrate(ufl.dot(x, n) / 3.0 * ds(ft["wetted"])),
+            "cavity": vwalls - integrate(ufl.dot(x, n) / 3.0 * ds(ft["wetted"])),
+            "wetted_area": integrate(1.0 * ds(ft["wetted"])),
+            "outer_area": integrate(1.0 * ds(ft["outer"]) + 1.0 * ds(ft["tip_top"])),
+        }
+    r, z = x[0], x[1]  # meridian: revolve
+    bowl = integrate(2 * math.pi * r * z * n[1] * ds(ft["wetted"]))
+    return {
+        "shell": integrate(2 * math.pi * r * dx),
+        "tip": integrate(2 * math.pi * r * dx(ct["tip"])),
+        "bowl": bowl,
+        "cavity": vwalls - bowl,
+        "wetted_area": integrate(2 * math.pi * r * ds(ft["wetted"])),
+        "outer_area": integrate(2 * math.pi * r * (ds(ft["outer"]) + ds(ft["tip_top"]))),
+    }
+
+
+@pytest.fixture(scope="module")
+def concentric_full():
+    g = DomeGeometry(s=0.0)
+    md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), "full")
+    return g, md, info, integrals(md, info)
+
+
+@pytest.fixture(scope="module")
+def eccentric_pair():
+    g = DomeGeometry(s=2.0)
+    m = MeshOptions(size=0.5)
+    full = build_actuator_mesh(COMM, g, m, "full")
+    half = build_actuator_mesh(COMM, g, m, "half")
+    return g, full, half, integrals(*full), integrals(*half)
+
+
+# ---------------------------------------------------------------------------------------
+# the exact shape (numpy) and its closed forms
+def test_concentric_quadrature_matches_closed_form():
+    g = DomeGeometry(s=0.0)
+    mid = g.mid_surface
+    for e in (0.0, 0.1, -0.1):
+        q = sheet_integrals(mid, e)
+        bowl = q["volume"] + math.pi * g.a**2 * (g.h + e)
+        assert bowl == pytest.approx(concentric_bowl_volume(g.R, g.a, g.h, e), rel=1e-12)
+        assert q["area"] == pytest.approx(concentric_sheet_area(g.R, g.a, g.h, e), rel=1e-12)
+
+
+def test_mid_surface_exact_circles_and_tangency():
+    mid = MidSurface(5.0, 1.5, 3.0, 2.0)
+    v = np.linspace(0, 1, 33)
+    tip = mid.point(np.zeros_like(v), v)
+    base = mid.point(np.ones_like(v), v)
+    assert np.allclose(np.hypot(tip[:, 0] - 2.0, tip[:, 1]), 1.5, atol=1e-13)
+    assert np.allclose(tip[:, 2], -3.0, atol=1e-13)
+    assert np.allclose(np.hypot(base[:, 0], base[:, 1]), 5.0, atol=1e-13)
+    assert np.allclose(base[:, 2], 0.0, atol=1e-13)
+    # tangent to the tip disc: the normal at the tip edge is vertical
+    assert np.allclose(mid.normal(np.zeros_like(v), v)[:, 2], -1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("s", [0.0, 1.0, 2.0, 3.0, 3.1])
+def test_no_fold_margin_keeps_curvature_radius_above_t(s):
+    # the margin |s| <= (D - d)/2 - 2t keeps the smallest radius of curvature >= ~t
+    g = DomeGeometry(s=s)
+    assert g.mid_surface.min_curvature_radius() >= 0.95 * g.t
+
+
+# ---------------------------------------------------------------------------------------
+# validation before any gmsh call
+BAD_GEOMETRY = [
+    ({"D": -1.0}, "geometry.D"),
+    ({"D": float("nan")}, "geometry.D"),
+    ({"h": 0.0}, "geometry.h"),
+    ({"t": 0.0}, "geometry.t"),
+    ({"t": 3.0}, "geometry.t"),  # t < h
+    ({"d": 10.0}, "geometry.d"),  # d < D
+    ({"d": 9.5}, "geometry.d"),  # room for the flanks, d < D - 4t
+    ({"s": 3.2}, "geometry.s"),  # |s| <= 3.5 - 0.4
+    ({"s": -3.2}, "geometry.s"),
+    ({"s": "two"}, "geometry.s"),
+    ({"h": 3.45}, "geometry.h"),  # h + t/2 < chamber depth
+    ({"chamber_depth": 0.0}, "geometry.chamber_depth"),
+    ({"chamber_clearance": 0.05}, "geometry.chamber_clearance"),
+    ({"H": 0.0}, "geometry.H"),
+    ({"pillar_diameter": 3.5}, "geometry.pillar_diameter"),
+    ({"pillar": "steel"}, "geometry.pillar"),
+    ({"tip_extra_thickness": -0.1}, "geometry.tip_extra_thickness"),
+    ({"tip_extra_thickness": 3.0}, "geometry.tip_extra_thickness"),
+    ({"density": 0.0}, "geometry.density"),
+]
+
+
+@pytest.mark.parametrize(("kw", "name"), BAD_GEOMETRY)
+def test_geometry_validation_names_the_parameter(kw, name):
+    with pytest.raises(SettingsError) as exc:
+        DomeGeometry(**kw).validate()
+    msg = str(exc.value)
+    assert msg.startswith(name), msg
+    assert repr(next(iter(kw.values()))) in msg or "nan" in msg
+
+
+def test_validation_message_gives_range():
+    with pytest.raises(
+        SettingsError, match=r"geometry\.s = 3\.2 is outside the valid range \[-3\.1, 3\.1\]"
+    ):
+        DomeGeometry(s=3.2).validate()
+
+
+BAD_MESH = [
+    ({"order": 3}, "mesh.order"),
+    ({"order": 1, "layers": 1, "size": 0.2}, "mesh.layers"),
+    ({"layers": 2.0}, "mesh.layers"),
+    ({"layers": 0}, "mesh.layers"),
+    ({"size": 0.6}, "mesh.size"),  # > 2.5 t for order 2
+    ({"order": 1, "layers": 2, "size": 0.25}, "mesh.size"),  # > t for order 1
+    ({"size": 0.005}, "mesh.size"),
+    ({"size": -0.1}, "mesh.size"),
+    ({"refine_factor": 1.5}, "mesh.refine_factor"),
+    ({"refine_distance": 0.0}, "mesh.refine_distance"),
+    ({"optimize": "yes"}, "mesh.optimize"),
+]
+
+
+@pytest.mark.parametrize(("kw", "name"), BAD_MESH)
+def test_mesh_validation_names_the_option(kw, name):
+    with pytest.raises(SettingsError) as exc:
+        MeshOptions(**kw).validate(DomeGeometry())
+    assert str(exc.value).startswith(name), str(exc.value)
+
+
+def test_variant_validation():
+    with pytest.raises(SettingsError, match=r"mesh\.variant = 'quarter'"):
+        validate(DomeGeometry(), MeshOptions(), "quarter")
+    with pytest.raises(SettingsError, match=r"geometry\.s = 2\.0 must be 0 for the axisymmetric"):
+        validate(DomeGeometry(s=2.0), MeshOptions(), "axisymmetric")
+
+
+def test_validation_happens_before_gmsh():
+    assert not gmsh.isInitialized()
+    with pytest.raises(SettingsError, match="geometry.s"):
+        build_actuator_mesh(COMM, DomeGeometry(s=5.0), MeshOptions(), "full")
+    assert not gmsh.isInitialized()
+
+
+def test_settings_tables_round_trip_and_reject_unknown_keys():
+    g = DomeGeometry(s=1.5, t=0.25)
+    assert DomeGeometry.from_dict(g.to_dict()) == g
+    m = MeshOptions(size=0.4, layers=2)
+    assert MeshOptions.from_dict(m.to_dict()) == m
+    with pytest.raises(SettingsError, match=r"unknown key\(s\) \['thickness'\] in \[geometry\]"):
+        DomeGeometry.from_dict({"thickness": 0.2})
+    with pytest.raises(SettingsError, match=r"unknown key\(s\) \['elements'\] in \[mesh\]"):
+        MeshOptions.from_dict({"elements": 3})
+
+
+def test_scene_file_matches_defaults():
+    from workbench.commands.mesh import resolve_scene
+
+    scene = resolve_scene("studies/scenes/eccentric_dome.toml", ["geometry.s=1.5"])
+    assert scene["scene"]["kind"] == "actuator"
+    assert DomeGeometry.from_dict(scene["geometry"]) == DomeGeometry(s=1.5)
+    assert MeshOptions.from_dict(scene["mesh"]) == MeshOptions()
+    with pytest.raises(SettingsError, match="unknown setting 'geometry.thick'"):
+        resolve_scene(None, ["geometry.thick=1"])
+
+
+def test_derived_values():
+    g = DomeGeometry()
+    d = g.derived()
+    rc = 5.25
+    assert d["rigid_wall_volume_term"] == pytest.approx(math.pi * rc**2 * 3.5, rel=1e-14)
+    assert d["cavity_volume"] == pytest.approx(
+        d["rigid_wall_volume_term"] - d["wetted_bowl_volume"], rel=1e-14
+    )
+    assert d["mass"] == pytest.approx(1.24e-9 * d["shell_volume"], rel=1e-14)
+    # a thin shell: volume ~ t * mid-surface area (to O(t^2 curvature))
+    mid_area = sheet_integrals(g.mid_surface, 0.0)["area"] + math.pi * g.a**2
+    assert d["shell_volume"] == pytest.approx(g.t * mid_area, rel=2e-3)
+    assert d["pillar"]["base"] == [2.0, 0.0, -2.9]
+    assert d["pillar"]["tip"] == pytest.approx([2.0, 0.0, 2.1], abs=1e-14)
+    assert d["pillar"]["axis"] == [0.0, 0.0, 1.0]
+
+
+# ---------------------------------------------------------------------------------------
+# meshes
+def test_concentric_p2_volumes_match_closed_form(concentric_full):
+    g, md, info, got = concentric_full
+    cf = g.concentric_closed_form()
+    # curved P2 geometry: 1e-5 relative (measured: ~2e-6)
+    assert got["shell"] == pytest.approx(cf["shell_volume"], rel=1e-5)
+    assert got["cavity"] == pytest.approx(cf["cavity_volume"], rel=1e-5)
+    assert got["tip"] == pytest.approx(g.tip_volume(), rel=1e-5)
+    area = concentric_sheet_area(g.R, g.a, g.h, 0.1) + math.pi * g.a**2
+    assert got["wetted_area"] == pytest.approx(area, rel=1e-5)
+    assert set(info["facet_tags"]) == {"clamp", "wetted", "outer", "tip_top"}
+    assert set(info["cell_tags"]) == {"shell", "tip"}
+    assert info["quality"]["n_inverted"] == 0
+    assert info["quality"]["min_scaled_jacobian"] > 0.3
+
+
+def test_rigid_wall_term_closes_the_cavity(eccentric_pair):
+    # V_walls - (1/3) int_wetted X.N dA on the mesh = the reference (quadrature) cavity volume
+    g, (md, info), _, got, _ = eccentric_pair
+    assert got["cavity"] == pytest.approx(g.cavity_volume(), rel=1e-5)
+    assert got["shell"] == pytest.approx(g.shell_volume(), rel=1e-5)
+    assert got["wetted_area"] == pytest.approx(info["derived"]["wetted_area"], rel=1e-4)
+
+
+def test_half_plus_mirror_equals_full(eccentric_pair):
+    g, (mdf, infof), (mdh, infoh), full, half = eccentric_pair
+    for key in ("shell", "tip", "bowl", "wetted_area", "outer_area"):
+        assert 2.0 * half[key] == pytest.approx(full[key], rel=1e-5), key
+    assert "symmetry" in infoh["facet_tags"] and "symmetry" not in infof["facet_tags"]
+    # the symmetry plane: all its facets at y = 0, with outward normal -y
+    msh = mdh.mesh
+    ft = mdh.facet_tags
+    ds = ufl.Measure("ds", msh, subdomain_data=ft)
+    n = ufl.FacetNormal(msh)
+    sym = infoh["facet_tags"]["symmetry"]
+    area = fem.assemble_scalar(fem.form(1.0 * ds(sym)))
+    ny = fem.assemble_scalar(fem.form(n[1] * ds(sym)))
+    y2 = fem.assemble_scalar(fem.form(ufl.SpatialCoordinate(msh)[1] ** 2 * ds(sym)))
+    assert area > 0.0
+    assert ny == pytest.approx(-area, rel=1e-12)
+    assert y2 == pytest.approx(0.0, abs=1e-20)
+
+
+def test_axisymmetric_revolved_equals_full(concentric_full):
+    g, _, _, full = concentric_full
+    md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), "axisymmetric")
+    assert info["gdim"] == 2 and md.mesh.geometry.dim == 2
+    assert set(info["facet_tags"]) == {"clamp", "wetted", "outer", "tip_top", "axis"}
+    x = md.mesh.geometry.x
+    assert x[:, 0].min() == pytest.approx(0.0, abs=1e-12)  # x = r >= 0
+    assert x[:, 1].min() == pytest.approx(-g.h - g.t / 2, abs=1e-9)  # y = z
+    assert x[:, 1].max() == pytest.approx(0.0, abs=1e-9)  # (gmsh rotation: ~2e-11)
+    rev = integrals(md, info)
+    for key in ("shell", "tip", "cavity", "wetted_area", "outer_area"):
+        assert rev[key] == pytest.approx(full[key], rel=1e-5), key
+
+
+def test_p1_straight_volume_converges_at_second_order():
+    # straight P1 tets: the chordal error of the curved wetted surface is O(size^2)
+    g = DomeGeometry(s=0.0, t=0.6, chamber_clearance=0.4)
+    ref = g.concentric_closed_form()["wetted_bowl_volume"]
+    errs = []
+    sizes = (0.6, 0.36)
+    for size in sizes:
+        m = MeshOptions(size=size, order=1, layers=2, refine_factor=1.0)
+        md, info = build_actuator_mesh(COMM, g, m, "half")
+        errs.append(abs(2.0 * integrals(md, info)["bowl"] - ref) / ref)
+    rate = math.log(errs[0] / errs[1]) / math.log(sizes[0] / sizes[1])
+    assert 1.0e-4 < errs[1] < errs[0] < 1e-2  # straight tets: visibly inexact
+    assert 1.6 < rate < 2.6, (errs, rate)
+
+
+@pytest.mark.parametrize("s", [0.0, 1.0, 2.0, 3.0, -3.1])
+def test_thickness_uniform_for_every_offset(s):
+    gmsh.initialize(interruptible=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    try:
+        r = measure_thickness(DomeGeometry(s=s), size=0.5)
+    finally:
+        gmsh.finalize()
+    assert r["n"] > 500
+    # within 1 % of t (measured: 1e-7 relative, OCC exact offsets)
+    assert r["min"] == pytest.approx(0.2, rel=1e-2)
+    assert r["max"] == pytest.approx(0.2, rel=1e-2)
+
+
+def test_layers_tip_extra_and_soft_pillar():
+    g = DomeGeometry(s=2.5, t=0.3, tip_extra_thickness=0.2, pillar="soft", chamber_clearance=0.3)
+    m = MeshOptions(size=0.6, order=2, layers=2)
+    md, info = build_actuator_mesh(COMM, g, m, "half")
+    assert set(info["cell_tags"]) == {"shell", "tip", "pillar"}
+    assert set(info["facet_tags"]) == {
+        "clamp",
+        "wetted",
+        "outer",
+        "tip_top",
+        "symmetry",
+        "pillar_surface",
+    }
+    # 2 layers: 2 flank volumes, 2 tip volumes + the extra tip cylinder, 1 pillar
+    assert info["cad_volumes"] == {"shell": 2, "tip": 3, "pillar": 1}
+    got = integrals(md, info)
+    dx = ufl.Measure("dx", md.mesh, subdomain_data=md.cell_tags)
+    pillar = fem.assemble_scalar(fem.form(1.0 * dx(info["cell_tags"]["pillar"])))
+    # the pillar (radius 1) is coarse at size 0.6: 5e-4; the shell and tip 1e-5 (curved P2)
+    assert pillar == pytest.approx(0.5 * g.pillar_volume(), rel=5e-4)
+    assert got["shell"] - pillar == pytest.approx(0.5 * g.shell_volume(), rel=1e-5)
+    assert got["tip"] == pytest.approx(0.5 * g.tip_volume(), rel=1e-5)
+    assert got["cavity"] == pytest.approx(
+        g.rigid_wall_volume_term() - 0.5 * g.wetted_bowl_volume(), rel=1e-5
+    )
+
+
+def test_same_parameters_same_mesh():
+    g, m = DomeGeometry(s=1.0, t=0.4, chamber_clearance=0.3), MeshOptions(size=0.8)
+    a = build_actuator_mesh(COMM, g, m, "half")
+    b = build_actuator_mesh(COMM, g, m, "half")
+    qa, qb = a[1]["quality"], b[1]["quality"]
+    assert qa == qb
+    assert np.array_equal(a[0].mesh.geometry.x, b[0].mesh.geometry.x)
+
+
+def test_sphere_octant():
+    md, info = sphere_octant_mesh(COMM, 1.0, 1.5, 0.15, order=2, layers=3)
+    msh = md.mesh
+    ds = ufl.Measure("ds", msh, subdomain_data=md.facet_tags, metadata={"quadrature_degree": 6})
+    x, n = ufl.SpatialCoordinate(msh), ufl.FacetNormal(msh)
+    cav = fem.assemble_scalar(fem.form(-ufl.dot(x, n) / 3.0 * ds(INNER)))
+    vol = fem.assemble_scalar(fem.form(1.0 * ufl.dx(domain=msh)))
+    assert cav == pytest.approx(octant_cavity_volume(1.0), rel=2e-5)
+    assert vol == pytest.approx(octant_solid_volume(1.0, 1.5), rel=2e-5)
+    assert set(md.physical_groups) == {"inner", "outer", "sym_x", "sym_y", "sym_z", "solid"}
+    for name, axis in (("sym_x", 0), ("sym_y", 1), ("sym_z", 2)):
+        tag = md.physical_groups[name].tag
+        assert fem.assemble_scalar(fem.form(x[axis] ** 2 * ds(tag))) == pytest.approx(
+            0.0, abs=1e-20
+        )
+    with pytest.raises(SettingsError, match="sphere.outer_radius"):
+        sphere_octant_mesh(COMM, 1.0, 0.9, 0.1)
+
+
+def test_cli_mesh_writes_outputs(tmp_path):
+    from workbench.commands import mesh as cmd
+
+    args = SimpleNamespace(
+        scene=None,
+        out=str(tmp_path),
+        variant="axisymmetric",
+        set=["geometry.s=0", "mesh.size=0.5"],
+        log=None,
+        no_progress=True,
+    )
+    assert cmd.main(args) == 0
+    info = json.loads((tmp_path / "actuator_axisymmetric.json").read_text())
+    assert (tmp_path / "actuator_axisymmetric.msh").stat().st_size > 1000
+    assert (tmp_path / "actuator_axisymmetric.png").stat().st_size > 10000
+    assert info["geometry"]["s"] == 0
+    assert abs(info["measured_on_dolfinx_mesh"]["shell_volume_rel_error"]) < 1e-5
+    assert abs(info["measured_on_dolfinx_mesh"]["cavity_volume_rel_error"]) < 1e-5
