@@ -13,6 +13,15 @@ import argparse
 import importlib
 import sys
 
+
+def is_number(text: str) -> bool:
+    """True if ``text`` parses as a float (a negative number is a value, not an option)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
 COMMANDS = {
     "verify": "exact-solution verifications (sphere)",
     "mesh": "mesh an actuator scene (gmsh) and write .msh, parameters and a preview",
@@ -60,21 +69,13 @@ def split_petsc_options(argv: list[str]) -> tuple[list[str], list[str]]:
         if arg.startswith("-") and not arg.startswith("--") and len(arg) > 2:
             petsc.append(arg)
             nxt = argv[i + 1] if i + 1 < len(argv) else None
-            if nxt is not None and (not nxt.startswith("-") or _is_number(nxt)):
+            if nxt is not None and (not nxt.startswith("-") or is_number(nxt)):
                 petsc.append(nxt)
                 i += 1
         else:
             ours.append(arg)
         i += 1
     return ours, petsc
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def main(argv: list[str] | None = None) -> int:

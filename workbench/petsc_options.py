@@ -12,6 +12,8 @@ from collections.abc import Mapping
 
 from petsc4py import PETSc
 
+from workbench.cli import is_number
+
 _USER_OPTIONS: dict[str, str] = {}
 _COUNTER = itertools.count()
 # Solvers that were set up but never run leave their options unused: that is not a typo.
@@ -19,24 +21,16 @@ PETSc.Options()["options_left"] = "0"
 
 
 def set_global_user_options(argv: list[str]) -> None:
-    """Record PETSc options from the command line (``["-snes_monitor", "-ksp_type", "preonly"]``)."""
+    """Record command-line PETSc options, e.g. ``["-snes_monitor", "-ksp_type", "preonly"]``."""
     _USER_OPTIONS.clear()
     key = None
     for token in argv:
-        if token.startswith("-") and not _is_value(token):
+        if token.startswith("-") and not is_number(token):
             key = token.lstrip("-")
             _USER_OPTIONS[key] = ""
         elif key is not None:
             _USER_OPTIONS[key] = token
             key = None
-
-
-def _is_value(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
 
 
 def unique_prefix(name: str) -> str:
