@@ -117,6 +117,7 @@ class ActuatorSettings:
     def from_scene(cls, scene: dict) -> ActuatorSettings:
         """Validate and resolve a scene dict (TOML tables); unknown keys are errors."""
         from geometry import DomeGeometry, MeshOptions
+        from geometry import validate as validate_geometry
 
         check_keys("<scene file>", scene, SCENE_TABLES)
         check_keys("scene", scene.get("scene", {}), ["kind", "title"])
@@ -125,6 +126,7 @@ class ActuatorSettings:
         model = scene.get("model", {})
         check_keys("model", model, ["variant", "formulation", "degree", "tip_stiffness"])
         variant = check_choice("model.variant", model.get("variant", "half"), ("half", "full"))
+        validate_geometry(geometry, mesh, variant)  # before any gmsh call
         formulation = Formulation(
             kind=model.get("formulation", "mixed"), degree=model.get("degree", mesh.order)
         )

@@ -1,0 +1,43 @@
+"""Scene validation of the actuator: every bad key or value is named before any meshing."""
+
+import pytest
+
+from workbench.actuator import ActuatorSettings
+from workbench.commands.run import load_scene
+from workbench.config import SettingsError
+
+SCENE = "studies/scenes/eccentric_dome.toml"
+
+
+def test_reference_scene_resolves():
+    s = ActuatorSettings.from_scene(load_scene(SCENE))
+    assert s.geometry.s == 2.0
+    assert s.material.mu == pytest.approx(0.68)
+    assert s.variant in ("half", "full")
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("geometry.s=9.0", "geometry.s"),
+        ("geometry.t=-0.2", "geometry.t"),
+        ("material.mu=0", "material.mu"),
+        ("model.variant='quarter'", "model.variant"),
+        ("model.formulation='hybrid'", "formulation.kind"),
+        ("loading.volume_change=-5", "loading.volume_change"),
+        ("loading.devices=['syringe']", "loading.devices"),
+        ("mesh.order=3", "mesh.order"),
+    ],
+)
+def test_bad_values_are_named(override, message):
+    with pytest.raises(SettingsError, match=message.replace(".", r"\.")):
+        ActuatorSettings.from_scene(load_scene(SCENE, [override]))
+
+
+def test_unknown_keys_are_named():
+    with pytest.raises(SettingsError, match="geometry.thickness"):
+        load_scene(SCENE, ["geometry.thickness=0.3"])
+    scene = load_scene(SCENE)
+    scene["loading"]["flux"] = 0.4
+    with pytest.raises(SettingsError, match="flux"):
+        ActuatorSettings.from_scene(scene)
