@@ -42,6 +42,7 @@ from workbench.hysteresis import along_path, device_cycle, loop_area
 from workbench.log import info
 from workbench.materials import NeoHookean
 from workbench.problem import CavityProblem, Formulation
+from workbench.stability import InertiaProbe, classify
 
 SCENE_TABLES = [
     "scene",
@@ -92,6 +93,7 @@ class ActuatorSettings:
         frames: Store vertex displacements for pictures (``fields.nc``).
         error_estimate: Also run a coarser mesh and report Richardson error estimates.
         coarse_factor: Mesh-size ratio of that coarser run.
+        stability: Count unstable modes per device at every state (one LDL^T each).
     """
 
     geometry: object
@@ -112,6 +114,7 @@ class ActuatorSettings:
     frames: bool = True
     error_estimate: bool = False
     coarse_factor: float = 1.5
+    stability: bool = True
 
     @classmethod
     def from_scene(cls, scene: dict) -> ActuatorSettings:
@@ -171,6 +174,8 @@ class ActuatorSettings:
         check_keys("outputs", outputs, ["fields", "frames"])
         fidelity = scene.get("fidelity", {})
         check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
+        stability = scene.get("stability", {})
+        check_keys("stability", stability, ["inertia"])
         return cls(
             geometry=geometry,
             mesh=mesh,
@@ -391,17 +396,24 @@ def trace(
     pb = model.problem
     v0 = model.rest_volume
     records: list[dict] = []
+    timing = {"stability": 0.0}
     writer = None
     if settings.fields and out is not None:
         from dolfinx.io import VTXWriter
 
         writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
 
+    probe = InertiaProbe(pb) if settings.stability else None
+
     def observe(problem, point) -> None:
         tip, tilt = model.pillar()
         left, right = model.flank_strains()
+        t_probe = time.perf_counter()
+        n_neg = probe.negative_pivots() if probe is not None else -1
+        timing["stability"] += time.perf_counter() - t_probe
         records.append(
             {
+                "negative_pivots": n_neg,
                 "cavity_volume": point.volume,
                 "pressure": point.pressure,
                 "arc_length": point.control,
@@ -466,10 +478,22 @@ def trace(
             dead_volume=settings.dead_volume,
             p_atm=settings.p_atm,
         )
+    stability = None
+    if probe is not None:
+        stability = classify(
+            arrays["negative_pivots"],
+            arrays["cavity_volume"],
+            arrays["pressure"],
+            settings.dead_volume,
+            settings.p_atm,
+        )
+        probe.destroy()
     timings = pb.system.timings
     result = {
         "arrays": arrays,
         "cycles": cycles,
+        "stability": stability,
+        "time_stability_s": timing["stability"],
         "status": path.status,
         "message": path.message,
         "rest_volume": v0,
@@ -558,6 +582,8 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "devices": devices,
         "status": result["status"],
         "message": result["message"],
+        "critical_points": (result["stability"] or {}).get("critical_points", []),
+        "time_stability_s": result["time_stability_s"],
         "dofs": result["dofs"],
         "cells": result["cells"],
         "steps": len(result["arrays"]["pressure"]),
@@ -614,7 +640,9 @@ def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out:
         for positions in (cycle.loading_positions, cycle.unloading_positions):
             whole = positions[np.isclose(positions, np.round(positions))].astype(int)
             on_branch[whole] = 1
-        data[f"stable_under_{device}"] = ("step", on_branch)
+        data[f"on_{device}_cycle"] = ("step", on_branch)
+        if result["stability"] is not None:
+            data[f"unstable_modes_{device}"] = ("step", result["stability"]["unstable"][device])
         for phase in ("loading", "unloading"):
             dim = f"{device}_{phase}"
             data[f"{dim}_volume"] = (dim, getattr(cycle, f"{phase}_volume"))

@@ -1,0 +1,49 @@
+"""Inertia-based stability on the thick sphere: the pressure maximum is a pressure limit point.
+
+Under volume control the sphere (B/A = 1.1) is stable all along; under pressure control it is
+unstable past the pressure maximum (V/V0 = 2.90); under gas control with V_dead = 50 V0 it is
+unstable only where m(V) = (p + p_atm)(V + V_dead) decreases (V/V0 = 3.69 to 12.85 on the exact
+curve).
+"""
+
+import math
+
+import numpy as np
+
+from workbench.cavity import P_ATM
+from workbench.stability import InertiaProbe, classify
+from workbench.stepping import PathFollower
+from workbench.verify_sphere import SphereCase, build_problem
+
+V0 = 4.0 / 3.0 * math.pi
+
+
+def test_unstable_counts_and_critical_points_on_the_sphere(comm):
+    for formulation in ("mixed", "displacement"):
+        problem, _ = build_problem(comm, SphereCase(size=0.4, formulation=formulation))
+        probe = InertiaProbe(problem)
+        pivots = [probe.negative_pivots()]
+        volumes = [problem.cavity_volume()]
+        pressures = [problem.cavity_pressure()]
+
+        def on_point(pb, point, pivots=pivots, volumes=volumes, pressures=pressures, probe=probe):
+            pivots.append(probe.negative_pivots())
+            volumes.append(point.volume)
+            pressures.append(point.pressure)
+
+        PathFollower(problem, on_point=on_point, show_progress=False).follow(
+            np.linspace(V0, 5.0 * V0, 21)[1:]
+        )
+        result = classify(pivots, volumes, pressures, dead_volume=50 * V0, p_atm=P_ATM)
+        v = np.array(volumes) / V0
+        unstable = result["unstable"]
+        assert np.all(unstable["volume"] == 0)
+        assert np.all(unstable["pressure"][v < 2.7] == 0)
+        assert np.all(unstable["pressure"][v > 3.1] == 1)
+        assert np.all(unstable["gas"][v < 3.5] == 0)
+        assert np.all(unstable["gas"][(v > 3.9) & (v < 5.0)] == 1)
+        points = {(e["device"], e["type"]) for e in result["critical_points"]}
+        assert points == {("pressure", "limit point"), ("gas", "limit point")}
+        (p_event,) = [e for e in result["critical_points"] if e["device"] == "pressure"]
+        assert 2.6 < p_event["volume"] / V0 < 3.2
+        probe.destroy()
