@@ -11,6 +11,7 @@ Writes ``benchmarks/results/sphere.json`` and prints four tables:
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -134,17 +135,42 @@ def two_ranks() -> dict:
     }
 
 
-def peer() -> list[dict] | dict:
-    """NGSolve at matched accuracy (in its own process: it brings its own threads and LU)."""
+PEER_SIZES = (0.3, 0.2, 0.15, 0.1)
+
+
+def peer() -> dict:
+    """NGSolve on the same problem (same steps, kappa, order), one process per case.
+
+    Each case runs in its own process (NGSolve brings its own threads and LU); the cheapest
+    case with |error at P_max| <= 1e-3 is the peer at matched accuracy.
+    """
     script = REPO / "benchmarks" / "peers" / "ngsolve_sphere.py"
-    proc = subprocess.run(
-        [sys.executable, str(script), "--bench"], capture_output=True, text=True, cwd=REPO
-    )
-    if proc.returncode == 3:
-        return {"skipped": proc.stdout.strip() or proc.stderr.strip()}
-    if proc.returncode != 0:
-        return {"failed": proc.stderr[-2000:]}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    rows = []
+    for maxh in PEER_SIZES:
+        case = {"order": 2, "maxh": maxh, "kappa_ratio": DEFAULT["kappa_over_mu"], "steps": 30}
+        case["threads"] = 1
+        proc = subprocess.run(
+            [sys.executable, str(script), "--worker", json.dumps(case)],
+            capture_output=True,
+            text=True,
+            cwd=REPO,
+            env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"},
+        )
+        if proc.returncode == 3:
+            return {"skipped": (proc.stderr or proc.stdout).strip()[-500:]}
+        if proc.returncode != 0:
+            rows.append({"maxh": maxh, "failed": proc.stderr[-1000:]})
+            continue
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r.pop("records", None)
+        rows.append(r)
+        print(
+            f"  ngsolve maxh = {maxh}: {r.get('dofs')} dofs, {r.get('newton_iterations')} its, "
+            f"{r.get('wall_time_s', float('nan')):.2f} s, err@Pmax {r.get('error_at_pmax')}",
+            flush=True,
+        )
+    ok = [r for r in rows if r.get("error_at_pmax") is not None and abs(r["error_at_pmax"]) <= 1e-3]
+    return {"cases": rows, "matched": min(ok, key=lambda r: r["wall_time_s"]) if ok else None}
 
 
 def main() -> dict:
@@ -156,7 +182,6 @@ def main() -> dict:
     result["levers"] = levers()
     result["mpi"] = two_ranks()
     result["peer"] = peer()
-    path = write_json("sphere", result)
     print()
     print(table(result["ladder"] + result["levers"], COLUMNS))
     m = result["mpi"]
@@ -164,7 +189,24 @@ def main() -> dict:
         f"\n2 ranks: {m['two_ranks_s']:.2f} s vs 1 rank {m['one_rank_s']:.2f} s "
         f"(x{m['speedup']:.2f}); max |dp|/p = {m['max_relative_pressure_difference']:.1e}"
     )
-    print(f"peer: {json.dumps(result['peer'])[:2000]}")
+    ours = [
+        r
+        for r in result["ladder"]
+        if r["error_at_pmax"] is not None and abs(r["error_at_pmax"]) <= 1e-3
+    ]
+    best = min(ours, key=lambda r: r["time_path_s"]) if ours else None
+    matched = result["peer"].get("matched") if isinstance(result["peer"], dict) else None
+    if best and matched:
+        result["speedup_vs_peer"] = matched["wall_time_s"] / best["time_path_s"]
+        print(
+            f"matched accuracy (|err at P_max| <= 1e-3): workbench {best['time_path_s']:.2f} s "
+            f"({best['dofs']} dofs, {best['formulation']}, h = {best['size']}) vs NGSolve "
+            f"{matched['wall_time_s']:.2f} s ({matched['dofs']} dofs, maxh = {matched['maxh']}): "
+            f"x{result['speedup_vs_peer']:.1f}"
+        )
+    else:
+        print(f"peer: {json.dumps(result['peer'])[:1000]}")
+    path = write_json("sphere", result)
     print(f"written {path}")
     return result
 
