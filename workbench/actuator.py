@@ -660,9 +660,10 @@ def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out:
         ("step_wall_time", "s"),
     ):
         ds[name].attrs["units"] = unit
-    ds["stable_under_pressure"].attrs["meaning"] = (
-        "1 where the device's loading or unloading passes"
-    )
+    for device in result["cycles"]:
+        ds[f"on_{device}_cycle"].attrs["meaning"] = "1 where the device's loading/unloading passes"
+        if f"unstable_modes_{device}" in ds:
+            ds[f"unstable_modes_{device}"].attrs["meaning"] = "unstable modes under this device"
     ds.attrs["scene"] = json.dumps(scene)
     ds.attrs["code_version"] = __version__
     ds.attrs["rest_volume_mm3"] = result["rest_volume"]
