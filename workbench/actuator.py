@@ -736,6 +736,15 @@ def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> 
         from postprocess.actuator import plot_actuator
 
         plot_actuator(out)
+        if settings.frames:
+            from postprocess.render import render_all
+
+            t0 = time.perf_counter()
+            render_all(out)
+            info(
+                comm,
+                f"pictures (frames/, cycle.gif, section.png): {time.perf_counter() - t0:.1f} s",
+            )
     info(
         comm,
         f"{result['status']}: {result['dofs']} dofs, {summary['steps']} states, "
