@@ -4,7 +4,7 @@ import sys
 
 import workbench  # noqa: F401  (dolfinx_solver first)
 
-BENCHMARKS = {"sphere": "benchmarks.sphere"}
+BENCHMARKS = {"sphere": "benchmarks.sphere", "actuator": "benchmarks.actuator"}
 
 
 def main(argv: list[str]) -> int:
