@@ -1,0 +1,87 @@
+"""The actuator scene on a small mesh: snap, devices, stability, outputs, half vs full.
+
+A thick (t = 0.4 mm) concentric dome on a coarse P2 mesh keeps this affordable; the reference
+(t = 0.2 mm) runs in the benchmark.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from workbench.actuator import ActuatorSettings, run_scene, trace
+from workbench.cavity import PressureControl
+from workbench.commands.run import load_scene
+
+SMALL = [
+    "geometry.s=0.0",
+    "geometry.t=0.4",
+    "geometry.chamber_clearance=0.5",
+    "mesh.size=1.0",
+    "loading.volume_change=29.0",
+    "outputs.fields=false",
+]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dome")
+    scene = load_scene("studies/scenes/eccentric_dome.toml", SMALL)
+    code = run_scene(scene, out, MPI.COMM_WORLD, progress=False)
+    summary = json.loads((out / "summary.json").read_text())
+    import xarray as xr
+
+    ds = xr.load_dataset(out / "results.nc", engine="h5netcdf")
+    return code, out, summary, ds
+
+
+def test_concentric_dome_has_a_pressure_limit_point_and_drop(small_run):
+    code, _, summary, ds = small_run
+    assert code == 0 and summary["status"] == "complete"
+    p = ds["pressure_mbar"].values
+    i_max = int(np.argmax(p))
+    assert 0 < i_max < len(p) - 1
+    # The pressure drops by >= 4 % after the maximum (the snap under pressure control).
+    assert p[i_max:].min() < 0.96 * p[i_max]
+    # The pressure device's first jump starts at that maximum.
+    jumps = summary["devices"]["pressure"]["jumps"]
+    assert jumps[0]["phase"] == "loading"
+    assert jumps[0]["from_pressure"] / 1e-4 == pytest.approx(p[i_max], rel=1e-12)
+    # Stability: stable under both devices before the maximum, unstable under pressure after.
+    unstable_p = ds["unstable_modes_pressure"].values
+    assert np.all(unstable_p[: i_max - 1] == 0)
+    assert np.all(ds["unstable_modes_volume"].values[: i_max - 1] == 0)
+    assert unstable_p[i_max + 1] >= 1
+    kinds = {(e["device"], e["type"]) for e in summary["critical_points"]}
+    assert ("pressure", "limit point") in kinds
+
+
+def test_outputs_are_complete(small_run):
+    _, out, summary, ds = small_run
+    for name in ("results.nc", "summary.json", "fields.nc", "pv.png", "trajectory.png"):
+        assert (out / name).stat().st_size > 0
+    for key in ("snap_through_pressure_mbar", "hysteresis_ratio", "swept_area_mm2", "dofs"):
+        assert key in summary
+    assert summary["wall_time_s"] > 0
+    assert json.loads(ds.attrs["scene"])["geometry"]["t"] == 0.4
+    # Concentric dome: the pillar stays (nearly) upright.
+    assert np.max(np.abs(ds["tilt_deg"].values)) < 5.0
+
+
+def test_pressure_control_reproduces_the_traced_stable_branch():
+    # Pressure-controlled solves at pressures of the traced path (before its maximum) land on
+    # the traced volumes to solver tolerance: the arc-length path is the equilibrium path.
+    settings = ActuatorSettings.from_scene(
+        load_scene("studies/scenes/eccentric_dome.toml", [*SMALL[:4], "loading.volume_change=8"])
+    )
+    settings.frames = False
+    settings.stability = False
+    result = trace(MPI.COMM_WORLD, settings, show_progress=False)
+    a = result["arrays"]
+    pb = result["model"].problem
+    pb.control = PressureControl(target=0.0)
+    for k in (2, 4):
+        pb.control.target = a["pressure"][k]
+        assert pb.solve().converged
+        assert pb.cavity_volume() == pytest.approx(a["cavity_volume"][k], rel=1e-8)
