@@ -26,7 +26,7 @@ from workbench.stepping import StepSettings
 from workbench.verify_sphere import SphereCase, run_sphere
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT = {"size": 0.2, "formulation": "mixed", "kappa_over_mu": 1e4, "steps": 30}
+DEFAULT = {"size": 0.6, "formulation": "mixed", "kappa_over_mu": 1e4, "steps": 30}
 COLUMNS = [
     ("label", "case", ""),
     ("size", "h", ".3g"),
@@ -78,7 +78,7 @@ def measured_run(label: str, case: SphereCase, step_settings: StepSettings | Non
 def ladder() -> list[dict]:
     rows = []
     for formulation in ("mixed", "displacement"):
-        for h in (0.2, 0.1, 0.05):
+        for h in (0.6, 0.4, 0.2, 0.1):
             case = SphereCase(**{**DEFAULT, "size": h, "formulation": formulation})
             rows.append(measured_run("ladder", case))
     return rows
@@ -135,7 +135,7 @@ def two_ranks() -> dict:
     }
 
 
-PEER_SIZES = (0.3, 0.2, 0.15, 0.1)
+PEER_SIZES = (0.4, 0.3, 0.2, 0.15)
 
 
 def peer() -> dict:
