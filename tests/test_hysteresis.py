@@ -37,6 +37,9 @@ def test_pressure_control_jumps_at_pressure_extrema():
     assert up.from_volume == pytest.approx(-1.0, abs=2e-3)
     assert up.to_volume == pytest.approx(2.0, abs=1e-5)
     assert down.to_volume == pytest.approx(-2.0, abs=1e-5)
+    assert up.to_pressure == pytest.approx(up.from_pressure)
+    assert down.to_pressure == pytest.approx(down.from_pressure)
+    assert down.to_pressure == pytest.approx(1.0, abs=1e-5)
     # W_in - W_out = loop area between the two horizontal jumps:
     # \int_{-1}^{2} (5 - p) dV + \int_{-2}^{1} (p - 1) dV = 27/4 + 27/4.
     assert cycle.work_in - cycle.work_out == pytest.approx(13.5, rel=1e-5)

@@ -572,7 +572,9 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
                 estimates[key] = abs(q[key] - qc[key]) / (ratio**2 - 1.0)
             q["error_estimate"] = estimates
         devices[device] = q
-    primary = "gas" if "gas" in devices else settings.devices[0]
+    # Volume control (the cavity volume prescribed, as a syringe of incompressible fluid or
+    # Abaqus' fluid flux without gas compliance) is the primary device; see README for gas.
+    primary = "volume" if "volume" in devices else settings.devices[0]
     return {
         "scene": "actuator",
         "code_version": __version__,

@@ -136,7 +136,7 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
         v_to = volume[j] + t * (volume[j + 1] - volume[j])
         p_to = pressure[j] + t * (pressure[j + 1] - pressure[j])
         if device == "pressure":
-            p_to = c_star
+            p_to = pressure[i]  # a pressure jump keeps p (c_star is -p when unloading)
         jumps.append(
             Jump(phase, float(c_star), volume[i], pressure[i], float(v_to), float(p_to), i, j + t)
         )
