@@ -1,45 +1,58 @@
 r"""Parametric eccentric snapping dome in gmsh (OpenCASCADE): construction, groups, meshing.
 
-Construction (all exact, no fitting)::
+Two mid-surface profiles (``DomeGeometry.profile``, see :mod:`geometry.shape`)::
 
-            z = 0  clamp plane                        +z (pillar axis, atmosphere above)
-    -x  ======+=========================================+======  +x
-     shallow   \\  mid-surface X(u, v)                 ||   steep flank
-     flank      \\                                    //
-                 \\_                                _//
-      chamber      \\__________[ tip disc ]________//          z = -h (tip mid-plane)
-      (air)                  |<---- d ---->|                   tip centre at (s, 0, -h)
-                             :      :                          z = -chamber_depth (floor)
-    _________________________:______:__________________________
-    |<-------------------- 2 (D/2 + clearance) ---------------->| rigid chamber (not meshed)
+    "cap" (default)     z = 0 ====+==================================+==== clamp plane
+                         shallow    \\                              //  steep
+                         flank        \\__                      __//    flank
+                                          \\___[ tip region ]__//       apex (s, 0, -h),
+                                                |<--- d --->|           horizontal tangent
+    "tangent_torus"     z = 0 ====+==================================+====
+                                    \\                              ||
+                                     \\_                          _//
+                                        \\______[ tip disc ]______//    flat, z = -h
+                                                |<--- d --->|
 
-1. Mid-surface: two rational Bezier patches (degree 2 x 3; the y >= 0 half and its mirror
-   image), see :mod:`geometry.shape`. Every horizontal section is a circle; the tip edge
-   circle (radius d/2, centre (s, 0, -h)) and the base circle (radius D/2, centre 0, z = 0)
-   are exact, and the shell is tangent to the flat tip disc along the tip edge.
-2. The mid-surface, the tip disc and a cap in z = 0 close a solid; OCC ``addThickSolid``
-   (exact offset surfaces, BRepOffset) with the cap removed gives the material between the
-   mid-surface and its offset at distance o, for o = +-t/2 and the interior layer levels
-   o_k = t (k/n - 1/2). The offset faces are trimmed by the clamp plane z = 0, so the clamp
-   ring face is the shell's section by z = 0. Layers are differences/unions of these thick
-   solids, so n layers need no element-size trick and 1 layer has no internal face.
-3. A cylinder r = d/2 around the tip axis splits every layer into the tip disc (own volume
-   group) and the flank; because the shell is tangent to the disc, the offsets of the tip
-   edge are vertical and this cut is the exact thickness cross-section. A thicker tip adds a
-   cylinder on the disc's upper face.
+    chamber (air) below; floor z = -chamber_depth; rigid wall r = D/2 + clearance (not meshed)
+
+1. Mid-surface: two rational Bezier patches (the y >= 0 half and its mirror image; degree
+   2 x 3 for the torus, 3 x 3 for the cap), see :mod:`geometry.shape`. Every horizontal
+   section is a circle; the base circle (radius D/2, centre 0, z = 0) is exact. Torus: the
+   tip edge circle (radius d/2, centre (s, 0, -h)) is exact and the shell is tangent to the
+   flat tip disc along it. Cap: row 0 is a degenerate circle (a pole) at the apex; for s = 0
+   the patches are exactly the spherical cap of radius (R^2 + h^2)/(2h).
+2. The mid-surface, the tip disc (torus) and a cap in z = z_c close a solid; OCC
+   ``addThickSolid`` (exact offset surfaces, BRepOffset) with the cap removed gives the
+   material between the mid-surface and its offset at distance o, for o = +-t/2 and the
+   interior layer levels o_k = t (k/n - 1/2). Torus: z_c = 0, the offsets are trimmed by the
+   clamp plane. Cap: the patches are the mid-surface continued (same rational surface) up to
+   z_c = t, and the layers are cut by z = 0 afterwards, because OCC extends an offset face
+   past its basis surface only approximately (2.5e-4 mm off at the clamp otherwise). Either
+   way the clamp ring face is the shell's section by z = 0. Layers are differences/unions
+   of these thick solids, so n layers need no element-size trick and 1 layer has no
+   internal face.
+3. A cylinder r = d/2 around the tip axis splits every layer into the tip (own volume group)
+   and the flank. Torus: because the shell is tangent to the disc, the offsets of the tip
+   edge are vertical and this cut is the exact thickness cross-section; a thicker tip adds a
+   cylinder on the disc's upper face. Cap: the tip region is the curved central part of the
+   shell (the cut is oblique to the shell); a thicker tip is its upper face extruded along
+   +z; a soft pillar is the upper face within the pillar radius (split off by a second
+   cylinder) extruded by H (extrusions share their base faces: no further boolean).
 4. Variants: ``full``; ``half`` = the same solids cut by y = 0 (y >= 0 kept; the eccentricity
    lies in the mirror plane); ``axisymmetric`` (s = 0 only) = the section of the 3D solids by
    the half-plane y = 0, x >= 0, rotated into the (x, y) plane: x = r, y = z.
 5. Mesh: tetrahedra (triangles for the meridian) of size ``mesh.size``, refined to
-   ``refine_factor * size`` at the clamp edges and the tip edge, growing back over
-   ``refine_distance``; ``setOrder(2)`` for curved 10-node tetrahedra (6-node triangles).
+   ``refine_factor * size`` at the clamp edges and the tip edge (the curves on the tip
+   cylinder), growing back over ``refine_distance``; ``setOrder(2)`` for curved 10-node
+   tetrahedra (6-node triangles).
 
 Physical groups (names and tags are module constants; facets are surfaces in 3D and curves in
-the meridian): cells ``shell`` (flank), ``tip`` (tip disc), ``pillar`` (soft pillar only);
-facets ``clamp`` (section by z = 0), ``wetted`` (lower, convex face incl. the tip disc's
-lower face: the cavity surface), ``outer`` (upper, concave face, to the atmosphere),
-``tip_top`` (tip disc upper face, where the pillar is glued), ``symmetry`` (y = 0, half
-variant), ``axis`` (r = 0, meridian), ``pillar_surface`` (soft pillar's free surface).
+the meridian): cells ``shell`` (flank), ``tip`` (tip region), ``pillar`` (soft pillar only);
+facets ``clamp`` (section by z = 0), ``wetted`` (lower, convex face incl. the tip's lower
+face: the cavity surface), ``outer`` (upper, concave face, to the atmosphere; a thicker tip's
+step side), ``tip_top`` (the tip's upper face, flat for the torus, curved for the cap, where
+the pillar is glued), ``symmetry`` (y = 0, half variant), ``axis`` (r = 0, meridian),
+``pillar_surface`` (soft pillar's free surface).
 """
 
 from __future__ import annotations
@@ -116,12 +129,12 @@ def _patch(P: np.ndarray, w: np.ndarray) -> int:
     surf = occ.addBSplineSurface(
         tags,
         P.shape[0],
-        degreeU=2,
+        degreeU=P.shape[0] - 1,
         degreeV=3,
         weights=ws,
         knotsU=[0.0, 1.0],
         knotsV=[0.0, 1.0],
-        multiplicitiesU=[3, 3],
+        multiplicitiesU=[P.shape[0], P.shape[0]],
         multiplicitiesV=[4, 4],
     )
     occ.remove([(0, p) for p in tags])  # control points are not part of the surface
@@ -151,9 +164,19 @@ def _remove_orphans(top_dim: int, keep: list[int]) -> None:
 
 
 def _mid_solid(g: DomeGeometry) -> tuple[int, int]:
-    """Closed solid bounded by the mid-surface, the tip disc and the cap z = 0: (vol, cap)."""
+    """Closed solid bounded by the mid-surface, the tip disc and the cap z = 0: (vol, cap).
+
+    Cap profile: no tip disc; the two patches meet the apex in degenerate (pole) edges. The
+    patches are the mid-surface continued up to z = t (u_end > 1, the same rational surface),
+    closed by a cap in z = t: OCC extends an offset face beyond its basis surface only
+    approximately (polynomial extension, 2.5e-4 mm off the exact offset sphere at the clamp
+    for s = 0), so the thick solids are built from this taller surface and then cut by z = 0
+    (in the main fragment of :func:`_build_solids`), where the offsets are still exact.
+    """
     occ = gmsh.model.occ
-    P, w = g.mid_surface.control_net()
+    mid = g.mid_surface
+    z_cap = g.t if g.profile == "cap" else 0.0
+    P, w = mid.control_net(mid.height_parameter(z_cap) if z_cap else 1.0)
     s1 = _patch(P, w)
     s2 = occ.copy([(2, s1)])
     occ.mirror(s2, 0.0, 1.0, 0.0, 0.0)
@@ -166,13 +189,18 @@ def _mid_solid(g: DomeGeometry) -> tuple[int, int]:
         bb = gmsh.model.getBoundingBox(1, c)
         if bb[5] < -g.h + tol:
             tip_edges.append(c)
-        elif bb[2] > -tol:
+        elif bb[2] > z_cap - tol:
             base_edges.append(c)
-    if len(tip_edges) != 2 or len(base_edges) != 2:
-        raise RuntimeError(f"mid-surface edges: tip {tip_edges}, base {base_edges}")
-    tip = occ.addPlaneSurface([occ.addCurveLoop(tip_edges)])
+    if g.profile == "cap":  # the apex: two degenerate edges (points), no tip disc face
+        if len(base_edges) != 2:
+            raise RuntimeError(f"mid-surface edges: base {base_edges}")
+        tip_faces = []
+    else:
+        if len(tip_edges) != 2 or len(base_edges) != 2:
+            raise RuntimeError(f"mid-surface edges: tip {tip_edges}, base {base_edges}")
+        tip_faces = [occ.addPlaneSurface([occ.addCurveLoop(tip_edges)])]
     cap = occ.addPlaneSurface([occ.addCurveLoop(base_edges)])
-    vol = occ.addVolume([occ.addSurfaceLoop(faces + [tip, cap])])
+    vol = occ.addVolume([occ.addSurfaceLoop(faces + tip_faces + [cap])])
     occ.synchronize()
     return vol, cap
 
@@ -222,24 +250,75 @@ def _fragment_keep(objects: list[int], tools: list[int]):
     return obj_pieces, tool_pieces
 
 
+def _outward_z(g: DomeGeometry, face: int, vol: int) -> tuple[float, np.ndarray]:
+    """Z component of the outward unit normal of ``face`` of ``vol``, and the sample point.
+
+    The sample is taken inside the face, away from the cap's pole (OCC evaluates an offset
+    surface at the pole on the wrong side of its basis surface).
+    """
+    lo, hi = gmsh.model.getParametrizationBounds(2, face)
+    for fu, fv in ((0.5, 0.5), (0.3, 0.5), (0.7, 0.5), (0.5, 0.3), (0.5, 0.7), (0.2, 0.2)):
+        par = [lo[0] + fu * (hi[0] - lo[0]), lo[1] + fv * (hi[1] - lo[1])]
+        if gmsh.model.isInside(2, face, par, parametric=True):
+            break
+    x = np.asarray(gmsh.model.getValue(2, face, par))
+    n = np.asarray(gmsh.model.getNormal(face, par))
+    n = n / np.linalg.norm(n)
+    if gmsh.model.isInside(3, vol, list(x + 0.05 * g.t * n)):
+        n = -n
+    return float(n[2]), x
+
+
+def _tip_top_faces(g: DomeGeometry, tip_vols: list[int], radius: float) -> list[int]:
+    """The cap's tip top faces within ``radius`` of the tip axis.
+
+    They are the free faces of the tip volumes whose outward normal points up.
+    """
+    owners: dict[int, list[int]] = {}
+    for _, v in gmsh.model.getEntities(3):
+        for _, f in gmsh.model.getBoundary([(3, v)], oriented=False):
+            owners.setdefault(abs(f), []).append(v)
+    top = []
+    for f, vs in sorted(owners.items()):
+        if len(vs) == 1 and vs[0] in tip_vols:
+            nz, x = _outward_z(g, f, vs[0])
+            if nz > 0.5 and math.hypot(x[0] - g.s, x[1]) < radius:
+                top.append(f)
+    if not top:
+        raise RuntimeError("could not find the tip's upper face")
+    return top
+
+
 def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list[int]]:
     """Build the meshed solids; return {cell tag: [volume tags]}."""
     occ = gmsh.model.occ
+    cap = g.profile == "cap"
     layers = _layers(g, m.layers)
     objects = list(layers)
-    if g.tip_extra_thickness > 0:  # extra tip material on the upper (pillar) side
+    if g.tip_extra_thickness > 0 and not cap:  # extra tip material on the upper (pillar) side
         z0 = -g.h + 0.5 * g.t
         objects.append(occ.addCylinder(g.s, 0.0, z0, 0.0, 0.0, g.tip_extra_thickness, g.a))
     big = 4.0 * (g.D + g.chamber_clearance + g.h + g.H)
     zlo = -g.h - g.t
-    tip_tool = occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, g.tip_top_z + 0.5 * g.t - zlo, g.a)
+    # the tip cylinder must reach above the tip region's upper face (cap: the steep flank's
+    # tip edge); it meets the shell only along the tip edge (|s| + a <= R - 2 t)
+    zhi = (g.tip_top_z_max - g.tip_extra_thickness if cap else g.tip_top_z) + 0.5 * g.t
+    tip_tool = occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, g.a)
     tools = [tip_tool]
+    rp = 0.5 * g.pillar_diameter
+    if cap and g.pillar == "soft" and rp < g.a - 1e-6 * g.D:  # splits the tip top at r_p
+        tools.append(occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, rp))
+    above = len(tools)  # cap: the layers of the taller cap (up to z = t), cut by z = 0
+    if cap:
+        tools.append(occ.addBox(-big, -big, 0.0, 2 * big, 2 * big, big))
     if half:
         tools.append(occ.addBox(-big, 0.0, -big, 2 * big, big, 2 * big))
     occ.synchronize()
     pieces, tool_sets = _fragment_keep(objects, tools)
     kept = set().union(*map(set, pieces))
-    drop = set().union(*tool_sets) - kept
+    if cap:
+        kept -= tool_sets[above]
+    drop = set().union(*tool_sets, *map(set, pieces)) - kept
     if half:
         for v in list(kept):
             if occ.getCenterOfMass(3, v)[1] < 0.0:
@@ -247,10 +326,12 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
                 drop.add(v)
     occ.remove([(3, v) for v in drop], recursive=True)
     occ.synchronize()
-    tip_set = tool_sets[0]
+    tip_set = tool_sets[0]  # (the pillar cylinder's pieces lie inside the tip cylinder)
     groups: dict[int, list[int]] = {SHELL: [], TIP: []}
     for v in sorted(kept):
         groups[TIP if v in tip_set else SHELL].append(v)
+    if cap:
+        return _cap_tip_additions(g, groups)
     if g.pillar == "soft":
         z0 = g.tip_top_z
         pil = occ.addCylinder(g.s, 0.0, z0, 0.0, 0.0, g.H, 0.5 * g.pillar_diameter)
@@ -266,6 +347,30 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
             new[SHELL if v in groups[SHELL] else TIP] += [t for d, t in mm if d == 3]
         new[PILLAR] = [t for d, t in omap[len(allv)] if d == 3]
         groups = new
+    return groups
+
+
+def _cap_tip_additions(g: DomeGeometry, groups: dict[int, list[int]]) -> dict[int, list[int]]:
+    """Cap profile: the thicker tip and the soft pillar on the curved tip top, by extrusion.
+
+    The extra tip material is the tip's upper face extruded by tip_extra_thickness along +z
+    (vertical walls on the tip cylinder); the soft pillar is the part of the (new) upper face
+    within the pillar radius (split off by the pillar cylinder in the main fragment) extruded
+    by H: a vertical cylinder of length H everywhere, whose lower face is the curved tip top
+    and whose free end is that face translated by H. Extrusions share their base faces, so
+    no further boolean is needed (fragmenting offset-surface pieces is slow in OCC).
+    """
+    occ = gmsh.model.occ
+    if g.tip_extra_thickness > 0:
+        top = _tip_top_faces(g, groups[TIP], math.inf)
+        out = occ.extrude([(2, f) for f in top], 0.0, 0.0, g.tip_extra_thickness)
+        occ.synchronize()
+        groups[TIP] = groups[TIP] + [t for d, t in out if d == 3]
+    if g.pillar == "soft":
+        top = _tip_top_faces(g, groups[TIP], 0.5 * g.pillar_diameter + 1e-6 * g.D)
+        out = occ.extrude([(2, f) for f in top], 0.0, 0.0, g.H)
+        occ.synchronize()
+        groups[PILLAR] = [t for d, t in out if d == 3]
     return groups
 
 
@@ -319,6 +424,7 @@ def _classify_boundary(
                 owner.setdefault(abs(f), []).append((ctag, v))
     facets: dict[int, list[int]] = {k: [] for k in FACET_TAGS.values()}
     ztop = g.tip_top_z
+    cap = g.profile == "cap"
     zc = 2 if dim == 2 else 1  # meridian: y is z
     for f, owners in sorted(owner.items()):
         X = _node_coords(dim, f)
@@ -336,11 +442,14 @@ def _classify_boundary(
             facets[AXIS].append(f)
         elif ctag == PILLAR:
             facets[PILLAR_SURFACE].append(f)
-        elif ctag == TIP and np.all(np.abs(X[:, zc] - ztop) < tol):
+        elif not cap and ctag == TIP and np.all(np.abs(X[:, zc] - ztop) < tol):
             facets[TIP_TOP].append(f)
         else:
             _, n = _outward_normal(dim, f, cell, 0.05 * g.t)
-            facets[WETTED if n[zc] < -1e-3 else OUTER].append(f)
+            if cap and ctag == TIP and n[zc] > 1e-3:  # the curved upper face of the tip
+                facets[TIP_TOP].append(f)
+            else:
+                facets[WETTED if n[zc] < -1e-3 else OUTER].append(f)
     return facets
 
 
@@ -427,8 +536,9 @@ def measure_thickness(
     """Measure the built shell's thickness on the gmsh CAD (current gmsh session).
 
     Builds the variant's solids in a new gmsh model, meshes the surfaces only, and for every
-    surface-mesh node on the wetted flank (outside the tip disc) computes the distance to the
-    closest point of the outer surface, and vice versa. For parallel (offset) surfaces this is
+    surface-mesh node on the wetted surface (torus: outside the tip disc; cap: the tip region
+    included, unless the tip is thicker) computes the distance to the closest point of the
+    outer surface (incl. the cap's tip top), and vice versa. For parallel (offset) surfaces this is
     the thickness measured normal to them. Nodes within t of the clamp plane are skipped: their
     normal projection falls beyond the trimmed face (above z = 0), where OCC's closest-point
     search stops at the face boundary.
@@ -436,21 +546,27 @@ def measure_thickness(
     Returns:
         ``{"n": samples, "min": ..., "max": ..., "mean": ..., "t": geometry.t}``.
     """
-    m = MeshOptions(size=size or 2.0 * geometry.t, order=1, layers=2, refine_factor=1.0)
+    m = MeshOptions(size=size or 2.0 * geometry.t, layers=1, refine_factor=1.0)
     groups, dim = _build_cad(geometry, m, variant)
     if dim != 3:
         raise ValueError("measure_thickness needs a 3D variant")
     _size_fields(geometry, m, 3)
     gmsh.model.mesh.generate(2)
     facets = _classify_boundary(geometry, groups, 2)
+    # cap (no thicker tip): the tip region is part of the same offset surfaces, measured too
+    whole = geometry.profile == "cap" and geometry.tip_extra_thickness == 0
+    upper = facets[OUTER] + (facets[TIP_TOP] if whole else [])
     dist = []
-    for src, dst in ((WETTED, OUTER), (OUTER, WETTED)):
-        for f in facets[src]:
+    for src, dst in ((facets[WETTED], upper), (upper, facets[WETTED])):
+        for f in src:
             for x in _node_coords(2, f):
-                if math.hypot(x[0] - geometry.s, x[1]) <= geometry.a + 1e-6 or x[2] > -geometry.t:
+                r = math.hypot(x[0] - geometry.s, x[1])
+                if (r <= geometry.a + 1e-6 and not whole) or x[2] > -geometry.t:
                     continue  # tip disc, and the band within t of the clamp plane (see above)
+                if r < 1e-9 * geometry.D:
+                    continue  # the cap's apex node: OCC projects it onto the pole wrongly
                 best = math.inf
-                for e in facets[dst]:
+                for e in dst:
                     y, par = gmsh.model.getClosestPoint(2, e, list(x))
                     # only projections inside the trimmed face count (the underlying offset
                     # surface continues past the face's edges)

@@ -12,15 +12,29 @@ from dataclasses import asdict, dataclass, fields
 from functools import cached_property
 from typing import Any
 
-from geometry.shape import MidSurface, concentric_bowl_volume, sheet_integrals
+from geometry.shape import (
+    PROFILES,
+    MidSurface,
+    cap_sphere_radius,
+    concentric_bowl_volume,
+    concentric_cap_area,
+    concentric_cap_bowl_volume,
+    concentric_cap_tip_area,
+    concentric_cap_tip_volume,
+    concentric_sheet_area,
+    sheet_integrals,
+    tip_edge_heights,
+)
 from workbench.config import SettingsError, check_choice, check_keys, check_range
 
 VARIANTS = ("full", "half", "axisymmetric")
 """Mesh variants: full 3D, half 3D (y >= 0, mirror plane y = 0), axisymmetric meridian (2D)."""
 
 FOLD_MARGIN_PER_T = 2.0
-"""|s| <= (D - d)/2 - FOLD_MARGIN_PER_T * t: keeps the steep flank's smallest radius of
-curvature >= about t (see :mod:`geometry.shape`)."""
+"""|s| <= (D - d)/2 - FOLD_MARGIN_PER_T * t, both profiles (see :mod:`geometry.shape`): for the
+torus it keeps the steep flank's smallest radius of curvature >= about t; for the cap it keeps
+the tip cylinder's cut through the steep flank >= 1.5 t inside the clamp (the cap's radius of
+curvature stays >= 7 t there)."""
 
 SIZE_LIMIT_PER_T = {1: 1.0, 2: 2.5}
 """Largest admissible ``mesh.size / t`` by element order (in-plane size over thickness)."""
@@ -42,17 +56,23 @@ class DomeGeometry:
     """Eccentric snapping dome (paper Table 1), mm.
 
     Conventions: base (clamp) circle of the mid-surface in z = 0, centred at the origin; the
-    dome bulges downwards into the support chamber; the tip disc's mid-plane is z = -h, its
-    centre at (s, 0, -h), so the steep flank is on the +x side and the shallow (weaker) flank
-    on the -x side; the chamber floor is at z = -chamber_depth; the pillar stands on the tip
-    disc's upper face and points to +z.
+    dome bulges downwards into the support chamber; its lowest point (the cap's apex, the
+    torus's flat tip disc mid-plane) is at z = -h, centred at (s, 0, -h), so the steep flank
+    is on the +x side and the shallow (weaker) flank on the -x side; the chamber floor is at
+    z = -chamber_depth; the pillar stands on the tip region's upper face and points to +z.
 
     Attributes:
         D: Base (clamp) circle diameter of the mid-surface.
-        h: Depth of the tip disc mid-plane below the base plane (shell height).
-        d: Tip disc diameter (flat part, mid-surface).
+        h: Depth of the lowest point (cap apex / torus tip disc mid-plane) below the base
+            plane (shell height).
+        d: Tip diameter: the tip region is the shell inside the cylinder of diameter d about
+            the tip axis (for the torus: the flat tip disc of the mid-surface).
         t: Shell thickness (uniform, normal to the mid-surface).
         s: Offset of the tip centre along +x (negative: along -x).
+        profile: Mid-surface profile: ``"cap"`` (default: spherical cap through the base circle
+            and the apex (0, 0, -h) for s = 0, an eccentric cap with its apex at (s, 0, -h)
+            otherwise) or ``"tangent_torus"`` (flanks tangent to a flat tip disc of diameter
+            d; torus for s = 0). See :mod:`geometry.shape`.
         chamber_depth: Depth of the rigid support chamber below z = 0.
         chamber_clearance: Radial gap between the base circle and the rigid chamber wall
             (chamber radius D/2 + chamber_clearance); must clear the wetted surface's edge.
@@ -60,8 +80,8 @@ class DomeGeometry:
         pillar_diameter: Pillar diameter (for a meshed soft pillar and the preview).
         pillar: ``"rigid"`` (not meshed: a reference point with axis, the paper's model) or
             ``"soft"`` (meshed cylinder, own volume group).
-        tip_extra_thickness: Extra tip disc thickness added on its upper (pillar) side; the
-            tip disc is t + tip_extra_thickness thick.
+        tip_extra_thickness: Extra tip thickness added on its upper (pillar) side; the tip
+            is t + tip_extra_thickness thick (cap: the tip's upper face translated by +z).
         density: Mass density (t/mm^3); Smooth-Sil 950 is 1.24e-9.
     """
 
@@ -70,6 +90,7 @@ class DomeGeometry:
     d: float = 3.0
     t: float = 0.2
     s: float = 2.0
+    profile: str = "cap"
     chamber_depth: float = 3.5
     chamber_clearance: float = 0.25
     H: float = 5.0
@@ -94,6 +115,7 @@ class DomeGeometry:
     def validate(self) -> DomeGeometry:
         """Check every parameter; raise SettingsError naming the first bad one."""
         g = "geometry."
+        check_choice(g + "profile", self.profile, PROFILES)
         D = _range(g + "D", self.D, 0.0, low_open=True)
         h = _range(g + "h", self.h, 0.0, low_open=True)
         t = _range(g + "t", self.t, 0.0, h, low_open=True, high_open=True, why="t < h")
@@ -107,14 +129,15 @@ class DomeGeometry:
             why="d < D - 4 t leaves room for the flanks",
         )
         smax = 0.5 * (D - d) - FOLD_MARGIN_PER_T * t
-        _range(
-            g + "s",
-            self.s,
-            -smax,
-            smax,
-            why="|s| <= (D - d)/2 - 2 t keeps the steep flank's radius of curvature >= ~t, "
-            "so its offsets do not fold",
+        why = (
+            "|s| <= (D - d)/2 - 2 t keeps the steep flank's radius of curvature >= ~t, "
+            "so its offsets do not fold"
+            if self.profile == "tangent_torus"
+            else "|s| <= (D - d)/2 - 2 t keeps the tip cylinder's cut through the steep flank "
+            ">= 1.5 t inside the clamp (and the radius of curvature >= ~t), so the offsets do "
+            "not fold and the tip stays clear of the clamp"
         )
+        _range(g + "s", self.s, -smax, smax, why=why)
         depth = _range(g + "chamber_depth", self.chamber_depth, 0.0, low_open=True)
         _range(
             g + "h",
@@ -129,9 +152,11 @@ class DomeGeometry:
             g + "tip_extra_thickness",
             self.tip_extra_thickness,
             0.0,
-            self.h - 0.5 * t,
+            (h - 0.5 * t)
+            if self.profile == "tangent_torus"
+            else math.floor(-self._tip_top_base_max * 1e4) / 1e4,
             high_open=True,
-            why="the tip disc's upper face must stay below the clamp plane",
+            why="the tip's upper face must stay below the clamp plane",
         )
         _range(g + "H", self.H, 0.0, low_open=True)
         _range(
@@ -177,26 +202,45 @@ class DomeGeometry:
     @property
     def mid_surface(self) -> MidSurface:
         """The exact mid-surface patch (:class:`geometry.shape.MidSurface`)."""
-        return MidSurface(self.R, self.a, self.h, self.s)
+        return MidSurface(self.R, self.a, self.h, self.s, self.profile)
 
     @property
     def tip_centre(self) -> tuple[float, float, float]:
-        """Centre of the tip disc's mid-plane, (s, 0, -h)."""
+        """Centre of the tip on the mid-surface, (s, 0, -h) (the cap's apex)."""
         return (self.s, 0.0, -self.h)
 
     @property
     def tip_top_z(self) -> float:
-        """Z of the tip disc's upper face, -h + t/2 + tip_extra_thickness."""
+        """Z of the tip's upper face at the tip axis, -h + t/2 + tip_extra_thickness.
+
+        The torus's tip disc is flat at this height; the cap's tip top is curved, this is its
+        lowest point (the apex of the outer surface, raised by tip_extra_thickness).
+        """
         return -self.h + 0.5 * self.t + self.tip_extra_thickness
 
     @property
+    def tip_top_z_max(self) -> float:
+        """Highest z of the tip's upper face (cap: on the tip edge of the steep flank)."""
+        return self._tip_top_base_max + self.tip_extra_thickness
+
+    @cached_property
+    def _tip_top_base_max(self) -> float:
+        """Highest z of the outer surface over the tip (without tip_extra_thickness)."""
+        if self.profile == "tangent_torus":
+            return -self.h + 0.5 * self.t
+        return tip_edge_heights(self.mid_surface, -0.5 * self.t)[1]
+
+    @property
     def pillar_base(self) -> tuple[float, float, float]:
-        """Pillar base point: centre of the tip disc's upper face (reference configuration)."""
+        """Pillar base point: centre of the tip's upper face, (s, 0, tip_top_z) (reference).
+
+        For the cap it is the apex of the outer surface, where the normal is (0, 0, 1).
+        """
         return (self.s, 0.0, self.tip_top_z)
 
     @property
     def pillar_axis(self) -> tuple[float, float, float]:
-        """Unit pillar axis in the reference configuration (+z)."""
+        """Unit pillar axis in the reference configuration (+z: the tip's normal at its centre)."""
         return (0.0, 0.0, 1.0)
 
     @property
@@ -209,7 +253,7 @@ class DomeGeometry:
         return sheet_integrals(self.mid_surface, +0.5 * self.t)
 
     @cached_property
-    def _outer(self) -> dict[str, float]:
+    def _outer(self) -> dict[str, Any]:
         return sheet_integrals(self.mid_surface, -0.5 * self.t)
 
     def rigid_wall_volume_term(self) -> float:
@@ -224,32 +268,47 @@ class DomeGeometry:
         rc = self.chamber_radius
         return math.pi * rc * rc * self.chamber_depth
 
+    @property
+    def _disc(self) -> float:
+        """Footprint area pi a^2 of the torus's flat tip disc (0 for the cap: in the sheet)."""
+        return math.pi * self.a**2 if self.profile == "tangent_torus" else 0.0
+
     def wetted_bowl_volume(self) -> float:
-        """Volume between the clamp plane and the wetted (lower) surface, tip disc included."""
-        return self._wetted["volume"] + math.pi * self.a**2 * (self.h + 0.5 * self.t)
+        """Volume between the clamp plane and the wetted (lower) surface, tip included."""
+        return self._wetted["volume"] + self._disc * (self.h + 0.5 * self.t)
 
     def outer_bowl_volume(self) -> float:
-        """Volume between the clamp plane and the outer (upper) surface of flank and disc."""
-        return self._outer["volume"] + math.pi * self.a**2 * (self.h - 0.5 * self.t)
+        """Volume between the clamp plane and the outer (upper) surface of flank and tip."""
+        return self._outer["volume"] + self._disc * (self.h - 0.5 * self.t)
 
     def cavity_volume(self) -> float:
         """Reference cavity (air) volume: chamber cylinder minus the wetted bowl."""
         return self.rigid_wall_volume_term() - self.wetted_bowl_volume()
 
     def tip_volume(self) -> float:
-        """Material volume of the tip disc (cylinder r <= d/2 through the thickness)."""
-        return math.pi * self.a**2 * self.tip_thickness
+        """Material volume of the tip (inside the cylinder r <= d/2, through the thickness).
+
+        Torus: the flat disc, pi a^2 (t + tip_extra_thickness). Cap: the part of the shell
+        inside the cylinder (between the offset sheets) plus pi a^2 tip_extra_thickness.
+        """
+        if self.profile == "tangent_torus":
+            return math.pi * self.a**2 * self.tip_thickness
+        return self._wetted["tip_volume"] - self._outer["tip_volume"] + self.tip_extra_volume()
 
     def shell_volume(self) -> float:
-        """Material volume of the dome: flank plus tip disc (pillar excluded)."""
+        """Material volume of the dome: flank plus tip (pillar excluded)."""
         return self.wetted_bowl_volume() - self.outer_bowl_volume() + self.tip_extra_volume()
 
     def tip_extra_volume(self) -> float:
-        """Material added by tip_extra_thickness."""
+        """Material added by tip_extra_thickness (pi a^2 tip_extra_thickness, both profiles)."""
         return math.pi * self.a**2 * self.tip_extra_thickness
 
     def pillar_volume(self) -> float:
-        """Pillar cylinder volume (counts only for a soft, meshed pillar)."""
+        """Pillar volume pi r_p^2 H (counts only for a soft, meshed pillar).
+
+        Torus: the cylinder on the flat tip. Cap: the tip top within r_p extruded by H along
+        +z (a vertical cylinder of length H everywhere, curved ends), the same volume.
+        """
         return math.pi * (0.5 * self.pillar_diameter) ** 2 * self.H
 
     def mass(self) -> float:
@@ -258,17 +317,53 @@ class DomeGeometry:
         return self.density * vol
 
     def concentric_closed_form(self) -> dict[str, float] | None:
-        """Closed-form volumes of the concentric torus shape (s = 0 and R - a >= h), else None."""
-        if self.s != 0.0 or self.R - self.a < self.h:
+        """Closed forms of the concentric shape (s = 0), else None.
+
+        Torus (needs R - a >= h: circular meridian) or spherical cap (needs h <= R: the sphere
+        through the base circle and the apex is a graph; spherical shell segment).
+        Keys: wetted/outer bowl volume, shell, cavity and tip volumes, wetted and outer area
+        (the outer area incl. the tip's upper face, without a thicker tip's step side) and
+        the tip's upper-face area.
+        """
+        if self.s != 0.0:
             return None
-        wet = concentric_bowl_volume(self.R, self.a, self.h, 0.5 * self.t)
-        out = concentric_bowl_volume(self.R, self.a, self.h, -0.5 * self.t)
+        R, a, h, t = self.R, self.a, self.h, self.t
+        if self.profile == "tangent_torus":
+            if R - a < h:
+                return None
+            wet = concentric_bowl_volume(R, a, h, 0.5 * t)
+            out = concentric_bowl_volume(R, a, h, -0.5 * t)
+            tip = math.pi * a * a * self.tip_thickness
+            wet_area = concentric_sheet_area(R, a, h, 0.5 * t) + math.pi * a * a
+            out_area = concentric_sheet_area(R, a, h, -0.5 * t) + math.pi * a * a
+            top_area = math.pi * a * a
+        else:
+            if h > R:
+                return None
+            wet = concentric_cap_bowl_volume(R, h, 0.5 * t)
+            out = concentric_cap_bowl_volume(R, h, -0.5 * t)
+            tip = (
+                concentric_cap_tip_volume(R, h, a, 0.5 * t)
+                - concentric_cap_tip_volume(R, h, a, -0.5 * t)
+                + self.tip_extra_volume()
+            )
+            wet_area = concentric_cap_area(R, h, 0.5 * t)
+            out_area = concentric_cap_area(R, h, -0.5 * t)
+            top_area = concentric_cap_tip_area(R, h, a, -0.5 * t)
         return {
             "wetted_bowl_volume": wet,
             "outer_bowl_volume": out,
             "shell_volume": wet - out + self.tip_extra_volume(),
             "cavity_volume": self.rigid_wall_volume_term() - wet,
+            "tip_volume": tip,
+            "wetted_area": wet_area,
+            "outer_area": out_area,
+            "tip_top_area": top_area,
         }
+
+    def cap_sphere_radius(self) -> float:
+        """Radius (R^2 + h^2)/(2 h) of the sphere through the base circle and (0, 0, -h)."""
+        return cap_sphere_radius(self.R, self.h)
 
     def derived(self) -> dict[str, Any]:
         """Derived values for the model (JSON-friendly)."""
@@ -285,8 +380,8 @@ class DomeGeometry:
             "tip_volume": self.tip_volume(),
             "pillar_volume": self.pillar_volume(),
             "mass": self.mass(),
-            "wetted_area": self._wetted["area"] + math.pi * self.a**2,
-            "outer_area": self._outer["area"] + math.pi * self.a**2,
+            "wetted_area": self._wetted["area"] + self._disc,
+            "outer_area": self._outer["area"] + self._disc,
             "wetted_edge_radius": [
                 self._wetted["edge_radius_min"],
                 self._wetted["edge_radius_max"],

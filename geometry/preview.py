@@ -53,6 +53,26 @@ def _group_cells(dim: int, nprim: int, index: dict[int, int]) -> dict[str, np.nd
     return res
 
 
+def _steep_view(g: dict[str, Any]) -> tuple[tuple[float, float], float, float]:
+    """Zoom on the steep (+x) flank's tip edge in y = 0: ((x, z) centre, height, tip edge z).
+
+    Torus: as before, (s + a + 0.3 l+, -0.75 h). Cap: 0.45 mm up the mid-surface from the tip
+    edge (whose height depends on s).
+    """
+    from geometry.params import DomeGeometry
+
+    geo = DomeGeometry.from_dict(g)
+    width = 0.8 + 0.5 * geo.h
+    if geo.profile == "tangent_torus":
+        return (geo.s + geo.a + 0.3 * (geo.R - geo.a - geo.s), -0.75 * geo.h), width, -geo.h
+    mid = geo.mid_surface
+    v0 = np.zeros(1)
+    e0 = mid.point(mid.radius_parameter(v0, 0.0, geo.a), v0)[0]
+    e1 = mid.point(mid.radius_parameter(v0, 0.0, geo.a + 0.3), v0)[0]
+    d = (e1 - e0) / np.linalg.norm(e1 - e0)
+    return (float(e0[0] + 0.45 * d[0]), float(e0[2] + 0.45 * d[2])), width, float(e0[2])
+
+
 def write_preview(
     path: str | Path, info: dict[str, Any], window: tuple[int, int] = (2100, 800)
 ) -> None:
@@ -64,6 +84,8 @@ def write_preview(
     g = info["geometry"]
     s, a, h, t = g["s"], 0.5 * g["d"], g["h"], g["t"]
     R = 0.5 * g["D"]
+    profile = g.get("profile", "tangent_torus")
+    steep_centre, steep_width, ze = _steep_view(g)
     widths = [
         window[0] * 4 // 10,
         window[0] * 3 // 10,
@@ -140,7 +162,8 @@ def write_preview(
             )
         plotter.add_legend(bcolor="white", size=(0.25, 0.2), loc="lower right", face="rectangle")
         plotter.add_text(
-            f"{info['variant']} 3D, s = {s:g}, t = {t:g}, order {info['mesh']['order']}, "
+            f"{info['variant']} 3D, profile {profile}, s = {s:g}, t = {t:g}, "
+            f"order {info['mesh']['order']}, "
             f"{info['quality']['n_cells']} cells",
             font_size=9,
         )
@@ -149,7 +172,7 @@ def write_preview(
         plotter.camera.zoom(1.0)
         section = grid.slice(normal="y", origin=(0.0, 1e-9, 0.0))
         views = [
-            ((s + a + 0.3 * (R - a - s), -0.75 * h), 0.8 + 0.5 * h),
+            (steep_centre, steep_width),
             ((-R + 0.35, -0.35), 0.9),
         ]
         for col, (centre, width) in enumerate(views, start=1):
@@ -171,14 +194,14 @@ def write_preview(
             plotter.camera.parallel_scale = 0.5 * width
             where = "steep flank (+x), tip edge" if col == 1 else "shallow flank (-x), clamp z = 0"
             plotter.add_text(
-                f"section y = 0: {where}\ngrey: shell (flank), gold: tip disc, pink: pillar",
+                f"section y = 0: {where}\ngrey: shell (flank), gold: tip, pink: pillar",
                 font_size=9,
             )
     else:
         cells = _group_cells(2, 3, index)
         lines = _group_cells(1, 2, index)
         for col, (centre, width) in enumerate(
-            [((0.5 * R, -0.5 * h), 1.2 * R), ((a + 0.5, -h + 0.4), 1.5), ((R, -0.3), 1.0)]
+            [((0.5 * R, -0.5 * h), 1.2 * R), ((a + 0.4, ze + 0.3), 1.5), ((R, -0.3), 1.0)]
         ):
             plotter.subplot(0, col)
             for name, tris in cells.items():
@@ -200,10 +223,12 @@ def write_preview(
             plotter.camera.parallel_scale = 0.5 * width
             if col == 0:
                 plotter.add_text(
-                    f"meridian (x = r, y = z), {info['quality']['n_cells']} cells", font_size=9
+                    f"meridian (x = r, y = z), profile {profile}, "
+                    f"{info['quality']['n_cells']} cells",
+                    font_size=9,
                 )
                 plotter.add_legend(
-                    bcolor="white", size=(0.22, 0.22), loc="lower left", face="rectangle"
+                    bcolor="white", size=(0.22, 0.22), loc="upper left", face="rectangle"
                 )
     plotter.flush()
     import matplotlib.image

@@ -1,7 +1,9 @@
 """Geometry and meshes of the eccentric dome and the sphere octant (issue 3).
 
-Tolerances are stated at each assertion. Meshes are small (size 0.5 with t = 0.2; a few
-thousand curved tetrahedra) so that the whole file runs in about a minute.
+Both mid-surface profiles are tested: ``"cap"`` (the default: spherical cap for s = 0) and
+``"tangent_torus"`` (flanks tangent to a flat tip disc). Tolerances are stated at each
+assertion. Meshes are small (size 0.5 with t = 0.2; a few thousand curved tetrahedra) so that
+the whole file runs in under two minutes.
 """
 
 # isort: off
@@ -18,13 +20,20 @@ import numpy as np
 import pytest
 import ufl
 from dolfinx import fem
+from dolfinx.mesh import entities_to_geometry
 from mpi4py import MPI
 
 from geometry import DomeGeometry, MeshOptions, build_actuator_mesh
 from geometry.dome import measure_thickness, validate
 from geometry.shape import (
+    PROFILES,
     MidSurface,
+    cap_sphere_radius,
     concentric_bowl_volume,
+    concentric_cap_area,
+    concentric_cap_bowl_volume,
+    concentric_cap_tip_area,
+    concentric_cap_tip_volume,
     concentric_sheet_area,
     sheet_integrals,
 )
@@ -73,16 +82,16 @@ def integrals(mesh_data, info):
     }
 
 
-@pytest.fixture(scope="module")
-def concentric_full():
-    g = DomeGeometry(s=0.0)
+@pytest.fixture(scope="module", params=PROFILES)
+def concentric_full(request):
+    g = DomeGeometry(s=0.0, profile=request.param)
     md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), "full")
     return g, md, info, integrals(md, info)
 
 
-@pytest.fixture(scope="module")
-def eccentric_pair():
-    g = DomeGeometry(s=2.0)
+@pytest.fixture(scope="module", params=PROFILES)
+def eccentric_pair(request):
+    g = DomeGeometry(s=2.0, profile=request.param)
     m = MeshOptions(size=0.5)
     full = build_actuator_mesh(COMM, g, m, "full")
     half = build_actuator_mesh(COMM, g, m, "half")
@@ -92,7 +101,7 @@ def eccentric_pair():
 # ---------------------------------------------------------------------------------------
 # the exact shape (numpy) and its closed forms
 def test_concentric_quadrature_matches_closed_form():
-    g = DomeGeometry(s=0.0)
+    g = DomeGeometry(s=0.0, profile="tangent_torus")
     mid = g.mid_surface
     for e in (0.0, 0.1, -0.1):
         q = sheet_integrals(mid, e)
@@ -101,8 +110,86 @@ def test_concentric_quadrature_matches_closed_form():
         assert q["area"] == pytest.approx(concentric_sheet_area(g.R, g.a, g.h, e), rel=1e-12)
 
 
+def test_concentric_cap_quadrature_matches_spherical_segment():
+    # s = 0: the cap is the sphere through the base circle and the apex; its offsets are
+    # concentric spheres (spherical shell segment), closed forms in geometry.shape
+    g = DomeGeometry(s=0.0)
+    mid = g.mid_surface
+    for e in (0.0, 0.1, -0.1):
+        q = sheet_integrals(mid, e)
+        assert q["volume"] == pytest.approx(concentric_cap_bowl_volume(g.R, g.h, e), rel=1e-12)
+        assert q["area"] == pytest.approx(concentric_cap_area(g.R, g.h, e), rel=1e-12)
+        tip = concentric_cap_tip_volume(g.R, g.h, g.a, e)
+        assert q["tip_volume"] == pytest.approx(tip, rel=1e-12)
+        assert q["tip_area"] == pytest.approx(concentric_cap_tip_area(g.R, g.h, g.a, e), rel=1e-12)
+    cf = g.concentric_closed_form()
+    for key in ("shell_volume", "tip_volume", "cavity_volume"):
+        assert cf[key] == pytest.approx(getattr(g, key)(), rel=1e-12), key
+    assert cf["wetted_area"] == pytest.approx(g.derived()["wetted_area"], rel=1e-12)
+    # the stated formulas, by hand (R_s = 34/6, centre height z_c = R_s - h)
+    rs = (25.0 + 9.0) / 6.0
+    assert cap_sphere_radius(5.0, 3.0) == pytest.approx(rs, rel=1e-15)
+    qw, qo, zc = rs + 0.1, rs - 0.1, rs - 3.0
+    seg = [math.pi * (q - zc) ** 2 * (3 * q - (q - zc)) / 3 for q in (qw, qo)]
+    assert g.shell_volume() == pytest.approx(seg[0] - seg[1], rel=1e-12)
+    tip = 2 * math.pi / 3 * ((qw**3 - (qw**2 - 2.25) ** 1.5) - (qo**3 - (qo**2 - 2.25) ** 1.5))
+    assert g.tip_volume() == pytest.approx(tip, rel=1e-12)
+
+
+def test_cap_mid_surface_is_the_sphere_at_s0():
+    g = DomeGeometry(s=0.0)
+    mid = g.mid_surface
+    rs = g.cap_sphere_radius()
+    u, v = np.meshgrid(np.linspace(0.0, 1.1, 45), np.linspace(0.0, 1.0, 33), indexing="ij")
+    X = mid.point(u, v)  # also the analytic continuation above z = 0 (u > 1)
+    dist = np.linalg.norm(X - np.array([0.0, 0.0, rs - g.h]), axis=-1)
+    assert np.allclose(dist, rs, rtol=0.0, atol=1e-13)
+    assert np.allclose(np.hypot(X[-1 - 4, :, 0], X[-1 - 4, :, 1]), 5.0, atol=1e-13)  # u = 1
+
+
+@pytest.mark.parametrize("s", [0.5, 1.0, 2.0, 3.1, -2.0])
+def test_cap_mid_surface_eccentric(s):
+    g = DomeGeometry(s=s)
+    mid = g.mid_surface
+    v = np.linspace(0.0, 1.0, 33)
+    apex = mid.point(np.zeros_like(v), v)
+    assert np.allclose(apex, [s, 0.0, -3.0], atol=1e-14)  # row 0: degenerate circle
+    assert np.allclose(mid.normal(np.zeros_like(v), v), [0.0, 0.0, -1.0], atol=0.0)
+    assert np.allclose(mid.normal(np.full_like(v, 1e-6), v)[:, 2], -1.0, atol=1e-9)
+    assert np.allclose(mid.offset_point(0.0, 0.3, -0.1), g.pillar_base, atol=1e-14)
+    base = mid.point(np.ones_like(v), v)
+    assert np.allclose(np.hypot(base[:, 0], base[:, 1]), 5.0, atol=1e-13)
+    assert np.allclose(base[:, 2], 0.0, atol=1e-13)
+    # nested circles (a graph, no fold): x on the +x side increases, on the -x side decreases
+    u = np.linspace(0.0, 1.0, 401)
+    xp = mid.point(u, np.zeros_like(u))
+    xm = mid.point(u, np.ones_like(u))
+    assert np.all(np.diff(xp[:, 0]) > 0) and np.all(np.diff(xm[:, 0]) < 0)
+    assert np.all(np.diff(xp[:, 2]) > 0)  # the apex is the lowest point
+    assert np.allclose(xp[:, 1], 0.0, atol=1e-14) and np.allclose(xm[:, 1], 0.0, atol=1e-14)
+    steep, shallow = (xp, xm) if s > 0 else (xm, xp)
+    assert abs(steep[-1, 0] - s) == pytest.approx(5.0 - abs(s), abs=1e-13)  # runs R -+ |s|
+    assert abs(shallow[-1, 0] - s) == pytest.approx(5.0 + abs(s), abs=1e-13)
+    if 5.0 - abs(s) >= 3.0:  # l >= h: the steep flank in y = 0 is the circular arc of its run
+        run = 5.0 - abs(s)
+        r = (run * run + 9.0) / 6.0
+        assert np.allclose(np.hypot(steep[:, 0] - s, steep[:, 2] + 3.0 - r), r, atol=1e-12)
+    # doubly curved everywhere (K > 0), curvature-continuous umbilic apex: near the apex the
+    # normal curvature is the same in every direction (C2; the degree-2 rule gives a jump)
+    kmin, _ = mid.gaussian_curvature_range()
+    assert kmin > 0.0
+    eps = 1e-30
+    kn = []
+    for vv in np.linspace(0.0, 1.0, 9):
+        X, Xu, _ = mid.first_derivatives(np.array(1e-4), np.array(vv))
+        Xuu = np.imag(mid.first_derivatives(np.array(1e-4 + 1j * eps), np.array(vv))[1]) / eps
+        N = mid.normal(np.array(1e-4), np.array(vv))
+        kn.append(float(Xuu @ N) / float(Xu @ Xu))
+    assert max(kn) == pytest.approx(min(kn), rel=2e-3), kn
+
+
 def test_mid_surface_exact_circles_and_tangency():
-    mid = MidSurface(5.0, 1.5, 3.0, 2.0)
+    mid = MidSurface(5.0, 1.5, 3.0, 2.0, "tangent_torus")
     v = np.linspace(0, 1, 33)
     tip = mid.point(np.zeros_like(v), v)
     base = mid.point(np.ones_like(v), v)
@@ -114,11 +201,28 @@ def test_mid_surface_exact_circles_and_tangency():
     assert np.allclose(mid.normal(np.zeros_like(v), v)[:, 2], -1.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("s", [0.0, 1.0, 2.0, 3.0, 3.1])
-def test_no_fold_margin_keeps_curvature_radius_above_t(s):
-    # the margin |s| <= (D - d)/2 - 2t keeps the smallest radius of curvature >= ~t
-    g = DomeGeometry(s=s)
-    assert g.mid_surface.min_curvature_radius() >= 0.95 * g.t
+@pytest.mark.parametrize("profile", PROFILES)
+@pytest.mark.parametrize("s", [0.0, 1.0, 2.0, 3.0, 3.1, -3.1])
+def test_no_fold_margin_keeps_curvature_radius_above_t(s, profile):
+    # the margin |s| <= (D - d)/2 - 2t keeps the smallest radius of curvature >= ~t; for the
+    # cap it is far from binding (measured 1.49 = 7.5 t at |s| = 3.1)
+    g = DomeGeometry(s=s, profile=profile)
+    rmin = g.mid_surface.min_curvature_radius()
+    assert rmin >= (0.95 if profile == "tangent_torus" else 7.0) * g.t
+
+
+def test_cap_tip_edge_stays_clear_of_the_clamp():
+    # the binding cap margin: R - a - |s| >= 2t, so the tip cylinder cuts the steep flank
+    # below the clamp plane (measured: tip top edge at z = -1.79 for s = 3.1)
+    smax = DomeGeometry().s_max
+    assert smax == pytest.approx(3.1, abs=1e-14)
+    assert DomeGeometry(s=smax).tip_top_z_max < -8.0 * 0.2
+    assert DomeGeometry(s=-smax).tip_top_z_max < -8.0 * 0.2
+    rs = cap_sphere_radius(5.0, 3.0)  # s = 0: the outer sphere (radius R_s - t/2) at r = a
+    zc = rs - 3.0
+    assert DomeGeometry(s=0.0).tip_top_z_max == pytest.approx(
+        zc - math.sqrt((rs - 0.1) ** 2 - 2.25), abs=1e-12
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -134,6 +238,10 @@ BAD_GEOMETRY = [
     ({"s": 3.2}, "geometry.s"),  # |s| <= 3.5 - 0.4
     ({"s": -3.2}, "geometry.s"),
     ({"s": "two"}, "geometry.s"),
+    ({"s": 3.2, "profile": "tangent_torus"}, "geometry.s"),
+    ({"profile": "sphere"}, "geometry.profile"),
+    ({"profile": "tangent_torus", "tip_extra_thickness": 2.95}, "geometry.tip_extra_thickness"),
+    ({"tip_extra_thickness": 2.5}, "geometry.tip_extra_thickness"),  # cap: tip edge at -2.48
     ({"h": 3.45}, "geometry.h"),  # h + t/2 < chamber depth
     ({"chamber_depth": 0.0}, "geometry.chamber_depth"),
     ({"chamber_clearance": 0.05}, "geometry.chamber_clearance"),
@@ -152,14 +260,16 @@ def test_geometry_validation_names_the_parameter(kw, name):
         DomeGeometry(**kw).validate()
     msg = str(exc.value)
     assert msg.startswith(name), msg
-    assert repr(next(iter(kw.values()))) in msg or "nan" in msg
+    assert repr(kw[name.split(".")[1]]) in msg or "nan" in msg
 
 
-def test_validation_message_gives_range():
+@pytest.mark.parametrize("profile", PROFILES)
+def test_validation_message_gives_range(profile):
     with pytest.raises(
         SettingsError, match=r"geometry\.s = 3\.2 is outside the valid range \[-3\.1, 3\.1\]"
     ):
-        DomeGeometry(s=3.2).validate()
+        DomeGeometry(s=3.2, profile=profile).validate()
+    assert DomeGeometry(s=3.1, profile=profile).validate().s_max == pytest.approx(3.1)
 
 
 BAD_MESH = [
@@ -199,8 +309,9 @@ def test_validation_happens_before_gmsh():
 
 
 def test_settings_tables_round_trip_and_reject_unknown_keys():
-    g = DomeGeometry(s=1.5, t=0.25)
+    g = DomeGeometry(s=1.5, t=0.25, profile="tangent_torus")
     assert DomeGeometry.from_dict(g.to_dict()) == g
+    assert DomeGeometry().profile == "cap"
     m = MeshOptions(size=0.4, layers=2)
     assert MeshOptions.from_dict(m.to_dict()) == m
     with pytest.raises(SettingsError, match=r"unknown key\(s\) \['thickness'\] in \[geometry\]"):
@@ -220,8 +331,9 @@ def test_scene_file_matches_defaults():
         resolve_scene(None, ["geometry.thick=1"])
 
 
-def test_derived_values():
-    g = DomeGeometry()
+@pytest.mark.parametrize("profile", PROFILES)
+def test_derived_values(profile):
+    g = DomeGeometry(profile=profile)
     d = g.derived()
     rc = 5.25
     assert d["rigid_wall_volume_term"] == pytest.approx(math.pi * rc**2 * 3.5, rel=1e-14)
@@ -230,8 +342,11 @@ def test_derived_values():
     )
     assert d["mass"] == pytest.approx(1.24e-9 * d["shell_volume"], rel=1e-14)
     # a thin shell: volume ~ t * mid-surface area (to O(t^2 curvature))
-    mid_area = sheet_integrals(g.mid_surface, 0.0)["area"] + math.pi * g.a**2
-    assert d["shell_volume"] == pytest.approx(g.t * mid_area, rel=2e-3)
+    mid = sheet_integrals(g.mid_surface, 0.0)
+    disc = math.pi * g.a**2 if profile == "tangent_torus" else 0.0
+    assert d["shell_volume"] == pytest.approx(g.t * (mid["area"] + disc), rel=2e-3)
+    tip_mid_area = mid["tip_area"] + disc
+    assert d["tip_volume"] == pytest.approx(g.t * tip_mid_area, rel=2e-3)
     assert d["pillar"]["base"] == [2.0, 0.0, -2.9]
     assert d["pillar"]["tip"] == pytest.approx([2.0, 0.0, 2.1], abs=1e-14)
     assert d["pillar"]["axis"] == [0.0, 0.0, 1.0]
@@ -242,12 +357,21 @@ def test_derived_values():
 def test_concentric_p2_volumes_match_closed_form(concentric_full):
     g, md, info, got = concentric_full
     cf = g.concentric_closed_form()
-    # curved P2 geometry: 1e-5 relative (measured: ~2e-6)
+    # curved P2 geometry: 1e-5 relative (measured: ~2e-6 torus, ~1e-6 cap)
     assert got["shell"] == pytest.approx(cf["shell_volume"], rel=1e-5)
     assert got["cavity"] == pytest.approx(cf["cavity_volume"], rel=1e-5)
-    assert got["tip"] == pytest.approx(g.tip_volume(), rel=1e-5)
-    area = concentric_sheet_area(g.R, g.a, g.h, 0.1) + math.pi * g.a**2
-    assert got["wetted_area"] == pytest.approx(area, rel=1e-5)
+    assert got["tip"] == pytest.approx(cf["tip_volume"], rel=1e-5)
+    assert got["wetted_area"] == pytest.approx(cf["wetted_area"], rel=1e-5)
+    assert got["outer_area"] == pytest.approx(cf["outer_area"], rel=1e-5)
+    ds = ufl.Measure("ds", md.mesh, subdomain_data=md.facet_tags)
+    top = fem.assemble_scalar(fem.form(1.0 * ds(info["facet_tags"]["tip_top"])))
+    assert top == pytest.approx(cf["tip_top_area"], rel=1e-5)
+    # the tip top's lowest node is the pillar base (the cap's outer apex / the flat disc)
+    tt = md.facet_tags.indices[md.facet_tags.values == info["facet_tags"]["tip_top"]]
+    md.mesh.topology.create_connectivity(2, 3)
+    nodes = entities_to_geometry(md.mesh, 2, tt)
+    zs = md.mesh.geometry.x[nodes][..., 2]
+    assert zs.min() == pytest.approx(info["derived"]["pillar"]["base"][2], abs=1e-12)
     assert set(info["facet_tags"]) == {"clamp", "wetted", "outer", "tip_top"}
     assert set(info["cell_tags"]) == {"shell", "tip"}
     assert info["quality"]["n_inverted"] == 0
@@ -260,12 +384,16 @@ def test_rigid_wall_term_closes_the_cavity(eccentric_pair):
     assert got["cavity"] == pytest.approx(g.cavity_volume(), rel=1e-5)
     assert got["shell"] == pytest.approx(g.shell_volume(), rel=1e-5)
     assert got["wetted_area"] == pytest.approx(info["derived"]["wetted_area"], rel=1e-4)
+    assert got["tip"] == pytest.approx(g.tip_volume(), rel=2e-5)
 
 
 def test_half_plus_mirror_equals_full(eccentric_pair):
     g, (mdf, infof), (mdh, infoh), full, half = eccentric_pair
     for key in ("shell", "tip", "bowl", "wetted_area", "outer_area"):
-        assert 2.0 * half[key] == pytest.approx(full[key], rel=1e-5), key
+        # the small tip (1.5 mm^3) has the largest P2 error at size 0.5: cap half 7.8e-6,
+        # full -2.8e-6 (-> 3e-6 / 8e-7 at size 0.4 / 0.3)
+        tol = 2e-5 if key == "tip" else 1e-5
+        assert 2.0 * half[key] == pytest.approx(full[key], rel=tol), key
     assert "symmetry" in infoh["facet_tags"] and "symmetry" not in infof["facet_tags"]
     # the symmetry plane: all its facets at y = 0, with outward normal -y
     msh = mdh.mesh
@@ -295,9 +423,10 @@ def test_axisymmetric_revolved_equals_full(concentric_full):
         assert rev[key] == pytest.approx(full[key], rel=1e-5), key
 
 
-def test_p1_straight_volume_converges_at_second_order():
+@pytest.mark.parametrize("profile", PROFILES)
+def test_p1_straight_volume_converges_at_second_order(profile):
     # straight P1 tets: the chordal error of the curved wetted surface is O(size^2)
-    g = DomeGeometry(s=0.0, t=0.6, chamber_clearance=0.4)
+    g = DomeGeometry(s=0.0, t=0.6, chamber_clearance=0.4, profile=profile)
     ref = g.concentric_closed_form()["wetted_bowl_volume"]
     errs = []
     sizes = (0.6, 0.36)
@@ -310,22 +439,35 @@ def test_p1_straight_volume_converges_at_second_order():
     assert 1.6 < rate < 2.6, (errs, rate)
 
 
-@pytest.mark.parametrize("s", [0.0, 1.0, 2.0, 3.0, -3.1])
-def test_thickness_uniform_for_every_offset(s):
+@pytest.mark.parametrize(
+    ("profile", "s"),
+    [("tangent_torus", s) for s in (0.0, 1.0, 2.0, 3.0, -3.1)]
+    + [("cap", s) for s in (0.0, 1.0, 2.0, 3.0)],
+)
+def test_thickness_uniform_for_every_offset(profile, s):
     gmsh.initialize(interruptible=False)
     gmsh.option.setNumber("General.Terminal", 0)
     try:
-        r = measure_thickness(DomeGeometry(s=s), size=0.5)
+        # the half model (y >= 0) holds all the information (mirror symmetry) at half the cost
+        r = measure_thickness(DomeGeometry(s=s, profile=profile), "half", size=0.5)
     finally:
         gmsh.finalize()
-    assert r["n"] > 500
-    # within 1 % of t (measured: 1e-7 relative, OCC exact offsets)
+    assert r["n"] > 400  # (cap: incl. the tip region)
+    # within 1 % of t (measured: 1e-7 torus, 1.6e-7 cap relative, OCC exact offsets)
     assert r["min"] == pytest.approx(0.2, rel=1e-2)
     assert r["max"] == pytest.approx(0.2, rel=1e-2)
 
 
-def test_layers_tip_extra_and_soft_pillar():
-    g = DomeGeometry(s=2.5, t=0.3, tip_extra_thickness=0.2, pillar="soft", chamber_clearance=0.3)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_layers_tip_extra_and_soft_pillar(profile):
+    g = DomeGeometry(
+        s=2.5,
+        t=0.3,
+        tip_extra_thickness=0.2,
+        pillar="soft",
+        chamber_clearance=0.3,
+        profile=profile,
+    )
     m = MeshOptions(size=0.6, order=2, layers=2)
     md, info = build_actuator_mesh(COMM, g, m, "half")
     assert set(info["cell_tags"]) == {"shell", "tip", "pillar"}
@@ -337,8 +479,19 @@ def test_layers_tip_extra_and_soft_pillar():
         "symmetry",
         "pillar_surface",
     }
-    # 2 layers: 2 flank volumes, 2 tip volumes + the extra tip cylinder, 1 pillar
-    assert info["cad_volumes"] == {"shell": 2, "tip": 3, "pillar": 1}
+    # 2 layers: 2 flank volumes, 2 tip volumes + the extra tip cylinder, 1 pillar; cap: the tip
+    # layers and the extrusion are split at the pillar radius (2 x 3 tip volumes)
+    tips = 3 if profile == "tangent_torus" else 6
+    assert info["cad_volumes"] == {"shell": 2, "tip": tips, "pillar": 1}
+    # the pillar is glued: its base is an interior facet set shared with the tip
+    msh = md.mesh
+    msh.topology.create_connectivity(2, 3)
+    f2c = msh.topology.connectivity(2, 3)
+    tt = md.facet_tags.indices[md.facet_tags.values == info["facet_tags"]["tip_top"]]
+    shared = [f for f in tt if len(f2c.links(f)) == 2]
+    ct = dict(zip(md.cell_tags.indices, md.cell_tags.values, strict=True))
+    assert len(shared) > 10
+    assert all({ct[c] for c in f2c.links(f)} == {2, 3} for f in shared)
     got = integrals(md, info)
     dx = ufl.Measure("dx", md.mesh, subdomain_data=md.cell_tags)
     pillar = fem.assemble_scalar(fem.form(1.0 * dx(info["cell_tags"]["pillar"])))
@@ -351,8 +504,10 @@ def test_layers_tip_extra_and_soft_pillar():
     )
 
 
-def test_same_parameters_same_mesh():
-    g, m = DomeGeometry(s=1.0, t=0.4, chamber_clearance=0.3), MeshOptions(size=0.8)
+@pytest.mark.parametrize("profile", PROFILES)
+def test_same_parameters_same_mesh(profile):
+    g = DomeGeometry(s=1.0, t=0.4, chamber_clearance=0.3, profile=profile)
+    m = MeshOptions(size=0.8)
     a = build_actuator_mesh(COMM, g, m, "half")
     b = build_actuator_mesh(COMM, g, m, "half")
     qa, qb = a[1]["quality"], b[1]["quality"]
@@ -394,6 +549,6 @@ def test_cli_mesh_writes_outputs(tmp_path):
     info = json.loads((tmp_path / "actuator_axisymmetric.json").read_text())
     assert (tmp_path / "actuator_axisymmetric.msh").stat().st_size > 1000
     assert (tmp_path / "actuator_axisymmetric.png").stat().st_size > 10000
-    assert info["geometry"]["s"] == 0
+    assert info["geometry"]["s"] == 0 and info["geometry"]["profile"] == "cap"
     assert abs(info["measured_on_dolfinx_mesh"]["shell_volume_rel_error"]) < 1e-5
     assert abs(info["measured_on_dolfinx_mesh"]["cavity_volume_rel_error"]) < 1e-5

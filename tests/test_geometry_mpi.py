@@ -49,9 +49,10 @@ def _globals(mesh_data, info):
 
 
 @pytest.mark.mpi
-def test_dome_mesh_distributed_equals_serial():
+@pytest.mark.parametrize("profile", ["cap", "tangent_torus"])
+def test_dome_mesh_distributed_equals_serial(profile):
     comm = MPI.COMM_WORLD
-    g, m = DomeGeometry(s=2.0), MeshOptions(size=0.5)
+    g, m = DomeGeometry(s=2.0, profile=profile), MeshOptions(size=0.5)
     md, info = build_actuator_mesh(comm, g, m, "full")
     dist = _globals(md, info)
     # every rank got the same info dict (broadcast from the gmsh rank)
