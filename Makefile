@@ -26,6 +26,7 @@ test-mpi: $(STAMP)
 	$(MPIRUN) -n 2 $(PY) -m pytest -q -m mpi tests -p no:cacheprovider
 
 bench: $(STAMP)
+	$(PY) -m pip install -q -e '.[dev,peers]'
 	$(PY) -m benchmarks
 
 lint: $(STAMP)
