@@ -94,6 +94,10 @@ def levers() -> list[dict]:
     finally:
         problem_module.DEFAULT_JIT_OPTIONS = saved
     rows.append(measured_run("jit tuned (default)", base))
+    rows.append(
+        measured_run("quadrature degree 4 (2k)", SphereCase(**DEFAULT, quadrature_degree=4))
+    )
+    rows.append(measured_run("quadrature degree 3 (default)", base))
     for order in (0, 1):
         rows.append(
             measured_run(f"predictor order {order}", base, StepSettings(extrapolation_order=order))

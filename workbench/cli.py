@@ -22,6 +22,7 @@ def is_number(text: str) -> bool:
         return False
     return True
 
+
 COMMANDS = {
     "verify": "exact-solution verifications (sphere)",
     "mesh": "mesh an actuator scene (gmsh) and write .msh, parameters and a preview",

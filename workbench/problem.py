@@ -44,7 +44,7 @@ class Formulation:
     Attributes:
         kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (P_k-P_{k-1} u-p_s).
         degree: Displacement degree k (1 or 2).
-        quadrature_degree: Volume quadrature degree (default 2k); the automatic degree of
+        quadrature_degree: Volume quadrature degree (default 2k - 1); the automatic degree of
             J^(-2/3) on curved cells explodes, so it is always set explicitly.
         surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
     """
@@ -71,7 +71,9 @@ class Formulation:
 
     @property
     def volume_degree(self) -> int:
-        return self.quadrature_degree or 2 * self.degree
+        # 2k - 1: measured on the sphere (P2-P1, kappa/mu = 1e6) as accurate as 2k (max error
+        # 1.1e-5 vs 1.3e-5 at h = 0.1) with 6 instead of 14 points per tetrahedron.
+        return self.quadrature_degree or max(2 * self.degree - 1, 1)
 
     @property
     def surface_degree(self) -> int:

@@ -209,7 +209,8 @@ class PathFollower:
         if len(path.points) >= 2:
             a, b = path.points[-2], path.points[-1]
             if b.pressure != a.pressure:
-                slope = f"; dV/dp over the last step = {(b.volume - a.volume) / (b.pressure - a.pressure):.4g} mm^3/MPa"
+                dv_dp = (b.volume - a.volume) / (b.pressure - a.pressure)
+                slope = f"; dV/dp over the last step = {dv_dp:.4g} mm^3/MPa"
         hint = {
             "pressure": "a pressure limit point (maximum): under pressure control the cavity snaps "
             "here. Volume control, gas control or path following can pass it.",

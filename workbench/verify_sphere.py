@@ -1,4 +1,4 @@
-"""Verification against the exact inflation of a thick incompressible neo-Hookean sphere.
+r"""Verification against the exact inflation of a thick incompressible neo-Hookean sphere.
 
 An octant (x, y, z >= 0, symmetry planes) of the shell A <= R <= B is inflated by one of the
 three devices of :mod:`workbench.cavity`; the computed pressure is compared at every step with
@@ -51,6 +51,7 @@ class SphereCase:
         gas_volume_ratio: The gas amount is stepped up to the largest gas amount of the exact
             path on V0 .. gas_volume_ratio V0 (with V_dead = 50 V0 the gas can hold the cavity up
             to V/V0 = 3.69 and the far equilibrium with that gas amount is at V/V0 = 12.85).
+        quadrature_degree: Volume quadrature degree (None: the formulation's default).
     """
 
     inner_radius: float = 1.0
@@ -66,6 +67,7 @@ class SphereCase:
     pressure_ratio: float = 1.1
     dead_volume_ratio: float = 50.0
     gas_volume_ratio: float = 14.0
+    quadrature_degree: int | None = None
 
     def __post_init__(self):
         check_range("sphere.inner_radius", self.inner_radius, 0.0, low_open=True)
@@ -119,7 +121,9 @@ def build_problem(comm: MPI.Comm, case: SphereCase, snes_options: dict | None = 
         wetted_tags=[INNER],
         dirichlet=[(SYM_X, [0]), (SYM_Y, [1]), (SYM_Z, [2])],
         control=control,
-        formulation=Formulation(kind=case.formulation, degree=case.order),
+        formulation=Formulation(
+            kind=case.formulation, degree=case.order, quadrature_degree=case.quadrature_degree
+        ),
         symmetry_factor=8.0,
         snes_options=snes_options,
         name="sphere",
@@ -245,6 +249,7 @@ def summary_line(result: dict) -> str:
 
 
 def log_summary(comm: MPI.Comm, result: dict) -> None:
+    """Log the summary line and the stop message (rank 0)."""
     info(comm, summary_line(result))
     if result["message"]:
         info(comm, result["message"])
