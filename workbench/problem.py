@@ -44,8 +44,8 @@ class Formulation:
     Attributes:
         kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (P_k-P_{k-1} u-p_s).
         degree: Displacement degree k (1 or 2).
-        quadrature_degree: Volume quadrature degree (default 2k - 1); the automatic degree of
-            J^(-2/3) on curved cells explodes, so it is always set explicitly.
+        quadrature_degree: Volume quadrature degree (default 2k - 1 mixed, 2k displacement); the
+            automatic degree of J^(-2/3) on curved cells explodes, so it is always explicit.
         surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
     """
 
@@ -71,9 +71,12 @@ class Formulation:
 
     @property
     def volume_degree(self) -> int:
-        # 2k - 1: measured on the sphere (P2-P1, kappa/mu = 1e6) as accurate as 2k (max error
-        # 1.1e-5 vs 1.3e-5 at h = 0.1) with 6 instead of 14 points per tetrahedron.
-        return self.quadrature_degree or max(2 * self.degree - 1, 1)
+        # Mixed: 2k - 1, measured on the sphere (P2-P1, kappa/mu = 1e6) as accurate as 2k (max
+        # error 1.1e-5 vs 1.3e-5 at h = 0.1) with 6 instead of 14 points per tetrahedron.
+        # Displacement: 2k (with 2k - 1 the nearly incompressible P2 path stalled before P_max).
+        if self.quadrature_degree:
+            return self.quadrature_degree
+        return max(2 * self.degree - 1, 1) if self.kind == "mixed" else 2 * self.degree
 
     @property
     def surface_degree(self) -> int:
