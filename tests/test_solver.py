@@ -95,7 +95,8 @@ def test_gas_control_follows_then_jumps_where_the_gas_cannot_hold(comm):
     # Same gas before and after the jump (solver tolerance), landing where the exact path has it.
     assert m_to == pytest.approx(jump["gas_amount"], rel=1e-9)
     assert m_from == pytest.approx(jump["gas_amount"], rel=1e-3)
-    far = i_fold + int(np.argmax(m_exact[i_fold:] >= jump["gas_amount"]))
+    i_min = i_fold + int(np.argmin(m_exact[i_fold:]))  # past the unstable stretch of m(V)
+    far = i_min + int(np.argmax(m_exact[i_min:] >= jump["gas_amount"]))
     assert jump["to_volume"] == pytest.approx(volumes[far], rel=5e-3)
     # Before the jump the gas path is on the exact curve.
     before = np.array(r["volume"]) <= jump["from_volume"]
