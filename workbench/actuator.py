@@ -350,11 +350,9 @@ class ActuatorModel:
 
     def store_frame(self) -> None:
         """Keep the vertex displacement of this state (rank 0 gathers) for pictures."""
-        from dolfinx import fem as _fem
-
         if self._p1 is None:
-            self._p1 = _fem.functionspace(self.mesh, ("Lagrange", 1, (3,)))
-            self._p1_u = _fem.Function(self._p1)
+            self._p1 = fem.functionspace(self.mesh, ("Lagrange", 1, (3,)))
+            self._p1_u = fem.Function(self._p1)
         self.sync_displacement()
         self._p1_u.interpolate(self.u)
         imap = self._p1.dofmap.index_map
