@@ -389,14 +389,18 @@ def _outward_normal(dim: int, ent: int, cell: int, eps: float) -> tuple[np.ndarr
         raise RuntimeError(f"entity ({dim}, {ent}) has no mesh elements")
     nn = gmsh.model.mesh.getElementProperties(etypes[0])[3]
     conn = np.asarray(enodes[0], dtype=np.int64).reshape(-1, nn)[:, : dim + 1]
-    cents = X[np.vectorize(where.__getitem__)(conn)].mean(axis=1)
-    c = cents[int(np.argmin(np.linalg.norm(cents - X.mean(axis=0), axis=1)))]
-    x, par = gmsh.model.getClosestPoint(dim, ent, list(c))
+    corners = X[np.vectorize(where.__getitem__)(conn)]
+    cents = corners.mean(axis=1)
+    k = int(np.argmin(np.linalg.norm(cents - X.mean(axis=0), axis=1)))
+    x, _ = gmsh.model.getClosestPoint(dim, ent, list(cents[k]))
     x = np.asarray(x)
+    # The normal from the (linear) mesh element, not from the CAD parametrisation: the latter
+    # is degenerate (zero derivative) at the cap's apex, which made the orientation test random.
     if dim == 2:
-        n = np.asarray(gmsh.model.getNormal(ent, list(par)))
-    else:  # curve in the (x, y) plane: normal = tangent rotated by -90 degrees
-        d = np.asarray(gmsh.model.getDerivative(1, ent, list(par)))
+        a, b, c = corners[k]
+        n = np.cross(b - a, c - a)
+    else:  # segment in the (x, y) plane: normal = tangent rotated by -90 degrees
+        d = corners[k][1] - corners[k][0]
         n = np.array([d[1], -d[0], 0.0])
     n = n / np.linalg.norm(n)
     if gmsh.model.isInside(dim + 1, cell, list(x + eps * n)):
