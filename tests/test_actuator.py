@@ -62,6 +62,20 @@ def test_concentric_dome_has_a_pressure_limit_point_and_drop(small_run):
     )
 
 
+def test_mirror_symmetry_check_finds_the_sin_partners_of_the_cos_modes(small_run):
+    # A concentric cap's non-axisymmetric modes come in cos(n theta) / sin(n theta) pairs: the
+    # half model sees the cos modes (symmetric about y = 0), the antisymmetric probe the sin
+    # modes, so both families lose stability at the same state (measured: state 7, 2 modes
+    # each) and the check says the half model's mirror symmetry is lost there.
+    _, _, summary, ds = small_run
+    anti = ds["unstable_antisymmetric_modes"].values
+    unstable_v = ds["unstable_modes_volume"].values
+    assert anti[0] == 0 and np.any(anti > 0)
+    assert abs(int(np.argmax(anti > 0)) - int(np.argmax(unstable_v > 0))) <= 1
+    assert summary["mirror_symmetry"]["holds"] is False
+    assert "full model" in summary["mirror_symmetry"]["message"]
+
+
 def test_outputs_are_complete(small_run):
     _, out, summary, ds = small_run
     for name in ("results.nc", "summary.json", "fields.nc", "pv.png", "trajectory.png"):

@@ -42,7 +42,7 @@ from workbench.hysteresis import along_path, device_cycle, loop_area
 from workbench.log import info
 from workbench.materials import NeoHookean
 from workbench.problem import CavityProblem, Formulation
-from workbench.stability import InertiaProbe, classify
+from workbench.stability import AntisymmetricProbe, InertiaProbe, classify
 
 SCENE_TABLES = [
     "scene",
@@ -264,6 +264,25 @@ class ActuatorModel:
             region_stiffness={TIP: settings.tip_stiffness},
             name="actuator",
         )
+        self.mirror_problem = None
+        if half and settings.stability:
+            # Same mesh and space, antisymmetric mirror condition: for the symmetry check.
+            self.mirror_problem = CavityProblem(
+                comm,
+                mesh,
+                mesh_data.facet_tags,
+                settings.material,
+                wetted_tags=[WETTED],
+                dirichlet=[(CLAMP, [0, 1, 2]), (SYMMETRY, [0, 2])],
+                control=VolumeControl(target=0.0),
+                formulation=settings.formulation,
+                wall_volume=self.mesh_info["derived"]["rigid_wall_volume_term"] / factor,
+                symmetry_factor=factor,
+                snes_options=settings.petsc,
+                cell_tags=mesh_data.cell_tags,
+                region_stiffness={TIP: settings.tip_stiffness},
+                name="mirror",
+            )
         self.time_setup = time.perf_counter() - t0
         self.rest_volume = self.problem.cavity_volume()
         self.problem.control.target = self.rest_volume
@@ -402,16 +421,21 @@ def trace(
         writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
 
     probe = InertiaProbe(pb) if settings.stability else None
+    mirror_probe = (
+        AntisymmetricProbe(pb, model.mirror_problem) if model.mirror_problem is not None else None
+    )
 
     def observe(problem, point) -> None:
         tip, tilt = model.pillar()
         left, right = model.flank_strains()
         t_probe = time.perf_counter()
         n_neg = probe.negative_pivots() if probe is not None else -1
+        n_anti = mirror_probe.negative_pivots() if mirror_probe is not None else -1
         timing["stability"] += time.perf_counter() - t_probe
         records.append(
             {
                 "negative_pivots": n_neg,
+                "antisymmetric_negative_pivots": n_anti,
                 "cavity_volume": point.volume,
                 "pressure": point.pressure,
                 "arc_length": point.control,
@@ -486,11 +510,37 @@ def trace(
             settings.p_atm,
         )
         probe.destroy()
+    mirror = None
+    if mirror_probe is not None:
+        unstable_anti = (
+            arrays["antisymmetric_negative_pivots"] - arrays["antisymmetric_negative_pivots"][0]
+        )
+        arrays["unstable_antisymmetric_modes"] = unstable_anti
+        broken = np.nonzero(unstable_anti > 0)[0]
+        mirror = {"holds": len(broken) == 0}
+        if len(broken):
+            i = int(broken[0])
+            mirror.update(
+                first_state=i,
+                volume=float(arrays["cavity_volume"][i]),
+                pressure=float(arrays["pressure"][i]),
+                message=(
+                    f"mirror symmetry: an antisymmetric mode is unstable from state {i} on "
+                    f"(V - V0 = {arrays['cavity_volume'][i] - v0:.3f} mm^3, "
+                    f"p = {arrays['pressure'][i] / MBAR:.3f} mbar); the half model cannot follow "
+                    "it: run the full model (model.variant = 'full') beyond this point"
+                ),
+            )
+            info(comm, mirror["message"])
+        else:
+            info(comm, "mirror symmetry: no antisymmetric mode became unstable along the path")
+        mirror_probe.destroy()
     timings = pb.system.timings
     result = {
         "arrays": arrays,
         "cycles": cycles,
         "stability": stability,
+        "mirror_symmetry": mirror,
         "time_stability_s": timing["stability"],
         "status": path.status,
         "message": path.message,
@@ -583,6 +633,7 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "status": result["status"],
         "message": result["message"],
         "critical_points": (result["stability"] or {}).get("critical_points", []),
+        "mirror_symmetry": result["mirror_symmetry"],
         "time_stability_s": result["time_stability_s"],
         "dofs": result["dofs"],
         "cells": result["cells"],

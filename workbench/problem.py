@@ -315,7 +315,10 @@ class CavityProblem:
             g_volume, corner = self.control.partials(volume, p, self.symmetry_factor)
             full = self.system.gather_to_owner(d_volume)
             row = None if full is None else g_volume * self.symmetry_factor * full
-        self.system.add_border(A, -d_volume, row, corner)
+        # A device may decouple the pressure from the field (antisymmetric modes of a half
+        # model do not change the device's volume): then the border column is zero as well.
+        column = -d_volume if getattr(self.control, "couples_volume", True) else 0.0 * d_volume
+        self.system.add_border(A, column, row, corner)
 
     # -- quantities of interest -------------------------------------------------------------
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from petsc4py import PETSc
 
-from workbench.cavity import VolumeControl
+from workbench.cavity import PressureControl, VolumeControl
 from workbench.hysteresis import control_variable
 from workbench.petsc_options import apply_options, unique_prefix
 
@@ -74,6 +74,44 @@ class InertiaProbe:
     def destroy(self) -> None:
         self.ksp.destroy()
         self.matrix.destroy()
+
+
+class FrozenPressure(PressureControl):
+    """Pressure held, decoupled from the field: [[K, 0], [0, 1]] (for antisymmetric modes)."""
+
+    couples_volume = False
+
+
+class AntisymmetricProbe(InertiaProbe):
+    """Negative eigenvalues of K for perturbations antisymmetric about a half model's mirror.
+
+    ``mirror_problem`` is a second :class:`workbench.problem.CavityProblem` on the same mesh and
+    space whose mirror-plane condition is antisymmetric (u_x = u_z = 0 instead of u_y = 0). At
+    the state of ``problem`` (copied in) the pressure is frozen and decoupled, because an
+    antisymmetric perturbation does not change the full device's volume; the count minus the
+    count at rest is the number of unstable antisymmetric modes: the mirror symmetry assumed by
+    the half model is lost when it becomes positive.
+    """
+
+    def __init__(self, problem, mirror_problem):
+        super().__init__(mirror_problem)
+        self.source = problem
+
+    def negative_pivots(self) -> int:
+        mirror, src = self.problem, self.source
+        mirror.state.x.array[:] = src.state.x.array
+        mirror.state.x.scatter_forward()
+        mirror.pressure.value = src.pressure.value
+        mirror.control = FrozenPressure(target=float(src.pressure.value))
+        A = self.matrix
+        A.zeroEntries()
+        mirror._cache_key = None
+        mirror._evaluate_jacobian(A)
+        A.assemble()
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        self.ksp.setOperators(A)
+        self.ksp.setUp()
+        return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
 
 
 def path_slope_dv_dp(volume: np.ndarray, pressure: np.ndarray) -> np.ndarray:
