@@ -30,6 +30,16 @@ for u (order 2 = P2), ``NumberSpace`` for p, Newton on the symbolic second varia
 (``Variation``) with a direct sparse LU (UMFPACK, the one shipped in the PyPI wheel; PARDISO
 needs MKL, which the wheel does not bring).
 
+Quadrature matters: NGSolve's default rule for this ``Variation`` at order 2 is the degree-2
+(4-point) tetrahedral rule (exact for the linearised P2 stiffness on straight elements), which
+under-integrates the nonlinear volumetric term and so locks far less than the 14-point rule
+(``quadrature_degree=4``); both converge to the same compressible solution.
+
+Threads: the global multiplier couples every ``inner`` boundary element, so NGSolve's
+colouring serialises the boundary assembly into one colour per element, and UMFPACK calls BLAS
+on many small fronts. With 2 threads on this 2-core machine (shared with other jobs) both made
+runs slower, not faster; the study records 1- and 2-thread timings and the load average.
+
 Usage::
 
     from benchmarks.peers.ngsolve_sphere import run
@@ -251,7 +261,7 @@ def run(
     steps: int = 30,
     *,
     threads: int = 1,
-    taskmanager_scope: str = "assembly",
+    taskmanager_scope: str = "run",
     predictor: str = "previous",
     inverse: str = "umfpack",
     rtol: float = 1e-10,
@@ -327,7 +337,6 @@ def run(
         GridFunction,
         Id,
         InnerProduct,
-        Integrate,
         NumberSpace,
         Parameter,
         TaskManager,
@@ -372,7 +381,6 @@ def run(
         strain_energy = strain_energy.Compile()
         volume_density = volume_density.Compile()
 
-    solid_volume_h = Integrate(CF(1.0), mesh)
     target = Parameter(0.0)  # octant target cavity volume
     lagrangian = ngsolve.BilinearForm(fes)
     if quadrature_degree is None:  # NGSolve's choice for this Variation: the degree-2 rule
@@ -384,7 +392,10 @@ def run(
         tet_points = len(rule.points)
     lagrangian += ngsolve.Variation(strain_energy * dx_energy)
     lagrangian += ngsolve.Variation(-p * volume_density * ds("inner"))
-    lagrangian += ngsolve.Variation(p * (target / solid_volume_h) * dx)  # + p V_target
+    # The + p V_target term is added to the residual vector (p row) in residual_norm, not
+    # integrated: an integral over dx would put p in every volume element and serialise the
+    # parallel assembly (NGSolve colours elements by shared dofs).
+    p_index = fes.Range(1).start
     volume_functional = ngsolve.BilinearForm(fes)  # V(u) alone, for the reported volume
     volume_functional += ngsolve.Variation(volume_density * ds("inner"))
 
@@ -409,6 +420,7 @@ def run(
         t = time.perf_counter()
         with assembly_scope():
             lagrangian.Apply(vec, residual)
+        residual[p_index] += target.Get()
         timers["residual"] += time.perf_counter() - t
         return float(np.linalg.norm(residual.FV().NumPy()[free]))
 
@@ -701,17 +713,17 @@ def _study_cases(quick: bool) -> list[dict[str, Any]]:
         return [{**base, "maxh": 0.3, "kappa_ratio": 1000.0, "threads": 1}]
     k3 = {**base, "kappa_ratio": 1000.0}
     cases = []
-    for maxh in (0.3, 0.2, 0.15, 0.1, 0.07):  # NGSolve default quadrature
+    for maxh in (0.3, 0.2, 0.15, 0.1, 0.07):  # NGSolve default quadrature, 1 thread
         cases.append({**k3, "maxh": maxh, "threads": 1})
-        cases.append({**k3, "maxh": maxh, "threads": 2})  # TaskManager(2) + 2 BLAS threads
-        if maxh <= 0.15:  # 2 assembly threads, serial BLAS (UMFPACK)
-            cases.append({**k3, "maxh": maxh, "threads": 2, "blas_threads": 1})
-            cases.append({**k3, "maxh": maxh, "threads": 1, "blas_threads": 2})
-    for maxh in (0.3, 0.2, 0.15, 0.1, 0.07, 0.05):  # 14-point rule
+    for maxh in (0.3, 0.15, 0.1):  # 2 threads: TaskManager(2) with 2 or 1 BLAS threads
+        cases.append({**k3, "maxh": maxh, "threads": 2})
+        cases.append({**k3, "maxh": maxh, "threads": 2, "blas_threads": 1})
+    cases.append({**k3, "maxh": 0.15, "threads": 1, "blas_threads": 2})
+    for maxh in (0.3, 0.15, 0.1, 0.07):  # 14-point rule
         cases.append({**k3, "maxh": maxh, "threads": 1, "quadrature_degree": 4})
     for maxh in (0.3, 0.2, 0.15, 0.1):  # compressibility error: kappa = 1e4 mu
         cases.append({**base, "maxh": maxh, "kappa_ratio": 1e4, "threads": 1})
-    for maxh in (0.15, 0.1, 0.07):
+    for maxh in (0.15, 0.1):
         cases.append(
             {**base, "maxh": maxh, "kappa_ratio": 1e4, "threads": 1, "quadrature_degree": 4}
         )
