@@ -248,32 +248,15 @@ class ActuatorModel:
         factor = 2.0 if half else 1.0
         dirichlet = [(CLAMP, [0, 1, 2])] + ([(SYMMETRY, [1])] if half else [])
         t0 = time.perf_counter()
-        self.problem = CavityProblem(
-            comm,
-            mesh,
-            mesh_data.facet_tags,
-            settings.material,
-            wetted_tags=[WETTED],
-            dirichlet=dirichlet,
-            control=VolumeControl(target=0.0),
-            formulation=settings.formulation,
-            wall_volume=self.mesh_info["derived"]["rigid_wall_volume_term"] / factor,
-            symmetry_factor=factor,
-            snes_options=settings.petsc,
-            cell_tags=mesh_data.cell_tags,
-            region_stiffness={TIP: settings.tip_stiffness},
-            name="actuator",
-        )
-        self.mirror_problem = None
-        if half and settings.stability:
-            # Same mesh and space, antisymmetric mirror condition: for the symmetry check.
-            self.mirror_problem = CavityProblem(
+
+        def cavity_problem(dirichlet_conditions, name):
+            return CavityProblem(
                 comm,
                 mesh,
                 mesh_data.facet_tags,
                 settings.material,
                 wetted_tags=[WETTED],
-                dirichlet=[(CLAMP, [0, 1, 2]), (SYMMETRY, [0, 2])],
+                dirichlet=dirichlet_conditions,
                 control=VolumeControl(target=0.0),
                 formulation=settings.formulation,
                 wall_volume=self.mesh_info["derived"]["rigid_wall_volume_term"] / factor,
@@ -281,8 +264,14 @@ class ActuatorModel:
                 snes_options=settings.petsc,
                 cell_tags=mesh_data.cell_tags,
                 region_stiffness={TIP: settings.tip_stiffness},
-                name="mirror",
+                name=name,
             )
+
+        self.problem = cavity_problem(dirichlet, "actuator")
+        # Same mesh and space with the antisymmetric mirror condition: the symmetry check.
+        self.mirror_problem = None
+        if half and settings.stability:
+            self.mirror_problem = cavity_problem([(CLAMP, [0, 1, 2]), (SYMMETRY, [0, 2])], "mirror")
         self.time_setup = time.perf_counter() - t0
         self.rest_volume = self.problem.cavity_volume()
         self.problem.control.target = self.rest_volume
