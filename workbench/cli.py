@@ -28,6 +28,8 @@ COMMANDS = {
     "mesh": "mesh an actuator scene (gmsh) and write .msh, parameters and a preview",
     "run": "run a scene TOML (actuator or robot network)",
     "demo": "the main job on its built-in default",
+    "sweep": "run a parametric study (TOML) under MPI: maps of snap thresholds and hysteresis",
+    "post": "redraw the maps and plots of a sweep from its study.nc",
 }
 
 

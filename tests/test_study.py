@@ -1,0 +1,100 @@
+"""Study files: expansion into points, derived settings, hashing, and clear errors."""
+
+import pytest
+
+from workbench.config import SettingsError
+from workbench.study import axis_values, evaluate_expression, load_study, scene_hash
+
+SCENE = "../../studies/scenes/eccentric_dome.toml"
+
+
+def write_study(tmp_path, body: str, scene: str | None = None):
+    from pathlib import Path
+
+    scene = scene or str((Path(__file__).parent / "data" / SCENE).resolve())
+    path = tmp_path / "study.toml"
+    path.write_text(f'[study]\nscene = "{scene}"\n' + body)
+    return path
+
+
+def test_product_expands_in_file_order_with_ranges(tmp_path):
+    path = write_study(
+        tmp_path,
+        '[axes]\n"geometry.s" = {start = 0.0, stop = 2.0, num = 3}\n'
+        '"geometry.t" = {start = 0.2, stop = 0.3, step = 0.05}\n',
+    )
+    study = load_study(path)
+    assert study.shape == (3, 3)
+    points = study.points()
+    assert [p.values["geometry.s"] for p in points[:4]] == [0.0, 0.0, 0.0, 1.0]
+    assert [p.values["geometry.t"] for p in points[:3]] == pytest.approx([0.2, 0.25, 0.3])
+    assert points[4].scene["geometry"]["s"] == 1.0
+    assert points[4].scene["geometry"]["t"] == pytest.approx(0.25)
+    # Every point has its own folder name; the same scene always hashes to the same name.
+    assert len({p.point_id for p in points}) == 9
+    assert scene_hash(points[4].scene) == points[4].point_id
+
+
+def test_zip_pairs_axes_and_derived_settings_follow_each_point(tmp_path):
+    path = write_study(
+        tmp_path,
+        'combine = "zip"\n'
+        '[study.derived]\n"mesh.size" = "min(0.5, 2.5 * geometry.t)"\n'
+        '[axes]\n"geometry.s" = [0.0, 1.0, 2.0]\n"geometry.t" = [0.15, 0.2, 0.3]\n',
+    )
+    study = load_study(path)
+    assert study.shape == (3,)
+    points = study.points()
+    assert [(p.values["geometry.s"], p.values["geometry.t"]) for p in points] == [
+        (0.0, 0.15),
+        (1.0, 0.2),
+        (2.0, 0.3),
+    ]
+    assert [p.scene["mesh"]["size"] for p in points] == pytest.approx([0.375, 0.5, 0.5])
+    assert all(p.invalid is None for p in points)
+
+
+def test_points_outside_the_geometry_range_are_kept_as_invalid_with_the_reason(tmp_path):
+    path = write_study(tmp_path, '[axes]\n"geometry.s" = [0.0, 3.4]\n')
+    points = load_study(path).points()
+    assert points[0].invalid is None
+    assert "geometry.s = 3.4" in points[1].invalid and "valid range" in points[1].invalid
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ('bogus = 1\n[axes]\n"geometry.s" = [0.0]\n', "unknown key(s) ['bogus'] in [study]"),
+        ('[axes]\n"geometry.s" = []\n', "axes.geometry.s is empty"),
+        ('[axes]\n"geometry.s" = {start = 0.0, stop = 1.0, num = 0}\n', "empty axis"),
+        ('[axes]\n"model.variant" = [1.0, 2.0]\n', "only numeric settings can be swept"),
+        ('[axes]\n"geometry.nope" = [1.0]\n', "unknown setting 'geometry.nope'"),
+        ('[axes]\n"geometry.s" = [0.0, "a"]\n', "'a' is not a number"),
+        ('[axes]\n"geometry.s" = {start = 1.0, stop = 0.0, num = 2}\n', "below start"),
+        ("[axes]\n", "[axes] is empty"),
+        (
+            'combine = "zip"\n[axes]\n"geometry.s" = [0.0, 1.0]\n"geometry.t" = [0.2]\n',
+            "axes of equal length",
+        ),
+        (
+            '[study.derived]\n"mesh.size" = "__import__(\'os\')"\n[axes]\n"geometry.s" = [0.0]\n',
+            "is not allowed",
+        ),
+        ('qois = ["speed"]\n[axes]\n"geometry.s" = [0.0]\n', "'speed' is not a QoI"),
+        ('[study.set]\n"mesh.sise" = 0.4\n[axes]\n"geometry.s" = [0.0]\n', "study.set"),
+    ],
+)
+def test_bad_study_files_are_rejected_naming_the_problem(tmp_path, body, message):
+    with pytest.raises(SettingsError) as err:
+        load_study(write_study(tmp_path, body))
+    assert message in str(err.value)
+
+
+def test_axis_values_and_expressions():
+    assert axis_values("x", {"start": 0.0, "stop": 1.0, "num": 5}) == [0, 0.25, 0.5, 0.75, 1.0]
+    assert axis_values("x", {"start": 1.0, "stop": 1.0, "num": 1}) == [1.0]
+    scene = {"geometry": {"t": 0.3}}
+    assert evaluate_expression("max(0.25, 0.75 * geometry.t)", scene, "k") == pytest.approx(0.25)
+    assert evaluate_expression("-geometry.t ** 2 / 3", scene, "k") == pytest.approx(-0.03)
+    with pytest.raises(SettingsError, match="geometry.q"):
+        evaluate_expression("geometry.q", scene, "k")

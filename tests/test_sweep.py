@@ -1,0 +1,170 @@
+"""Sweeps: a tiny 2 x 2 study run, redrawn, killed and resumed, with a failing point, on 1 and
+2 ranks (``make test`` runs the ``mpi`` tests under ``mpirun -n 2`` too)."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from mpi4py import MPI
+
+from workbench.study import load_study
+from workbench.sweep import run_sweep
+
+TINY = Path(__file__).parent / "data" / "tiny_study.toml"
+ROOT = Path(__file__).resolve().parents[1]
+# Variables that must agree between runs (everything but times and who ran it).
+RESULT_VARS = ("W_in_mJ", "W_out_mJ", "hysteresis_ratio", "tip_extent_x_mm", "tip_extent_y_mm")
+
+
+def open_study(folder) -> xr.Dataset:
+    with xr.open_dataset(Path(folder) / "study.nc", engine="h5netcdf") as ds:
+        return ds.load()
+
+
+def statuses(folder) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(Path(folder).glob("points/*/status.json"))]
+
+
+@pytest.fixture(scope="module")
+def jit_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("jit")
+
+
+@pytest.fixture(scope="module")
+def serial_sweep(tmp_path_factory, jit_dir):
+    out = tmp_path_factory.mktemp("sweep")
+    counts = run_sweep(load_study(TINY), out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)
+    return out, counts
+
+
+def test_tiny_sweep_gathers_every_point_into_study_nc(serial_sweep):
+    out, counts = serial_sweep
+    assert counts == {"ok": 4, "failed": 0, "invalid": 0, "pending": 0}
+    ds = open_study(out)
+    assert dict(ds.sizes) == {"s": 2, "t": 2}
+    assert list(ds["s"].values) == [0.0, 0.5] and list(ds["t"].values) == [0.5, 0.6]
+    assert ds["s"].attrs["setting"] == "geometry.s"
+    assert (ds["status"].values == "ok").all()
+    # Each point's folder holds its scene, results, summary and log; study.nc carries them.
+    for st in statuses(out):
+        folder = out / "points" / st["point_id"]
+        scene = json.loads((folder / "scene.json").read_text())
+        assert scene["geometry"]["s"] == st["values"]["geometry.s"]
+        assert (folder / "results.nc").exists() and (folder / "workbench.log").exists()
+        summary = json.loads((folder / "summary.json").read_text())
+        i, j = (
+            list(ds["s"].values).index(scene["geometry"]["s"]),
+            [0.5, 0.6].index(scene["geometry"]["t"]),
+        )
+        assert ds["W_in_mJ"].values[i, j] == pytest.approx(summary["W_in_mJ"], rel=1e-12)
+        assert ds["dofs"].values[i, j] == summary["dofs"]
+    # No jumps below the snap (12 mm^3 is before it): H = 0 to round-off, the work goes in and
+    # comes out; a thicker shell stores more energy for the same volume.
+    assert np.abs(ds["hysteresis_ratio"].values).max() < 1e-10
+    w = ds["W_in_mJ"].values
+    assert (w > 0).all() and (w[:, 1] > w[:, 0]).all()
+    assert np.isnan(ds["snap_through_pressure_mbar"].values).all()  # no snap reached
+    assert (ds["wall_time_s"].values > 0).all() and (ds["time_path_s"].values > 0).all()
+
+
+def test_post_redraws_every_figure_from_study_nc_alone(serial_sweep, tmp_path):
+    out, _ = serial_sweep
+    shutil.copy(out / "study.nc", tmp_path / "study.nc")
+    code = subprocess.run(
+        [sys.executable, "-m", "workbench", "post", str(tmp_path)], cwd=ROOT, capture_output=True
+    )
+    assert code.returncode == 0, code.stderr.decode()
+    maps = sorted(p.name for p in (tmp_path / "figures").glob("map_*.png"))
+    assert "map_W_in_mJ.png" in maps and "map_hysteresis_ratio.png" in maps
+    assert len(list((tmp_path / "figures").glob("lines_*.png"))) == len(maps)
+
+
+def test_killed_sweep_resumes_running_only_the_missing_points(serial_sweep, tmp_path, jit_dir):
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "workbench", "sweep", str(TINY), "--out", str(out)]
+    cmd += ["--no-progress", "--no-post", "--jit-cache", str(jit_dir)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 300
+    while not list(out.glob("points/*/status.json")) and time.time() < deadline:
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)  # mid-sweep, with the second point in flight
+    proc.wait()
+    first = statuses(out)
+    assert len(first) == 1 and first[0]["status"] == "ok"
+    # study.nc is complete and readable right after the kill (written atomically).
+    assert set(np.unique(open_study(out)["status"].values)) <= {"ok", "pending"}
+    counts = run_sweep(load_study(TINY), out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)
+    assert counts["ok"] == 4
+    after = {s["point_id"]: s for s in statuses(out)}
+    # The finished point was not run again; the three others (one had been in flight) were.
+    assert after[first[0]["point_id"]]["run"] == first[0]["run"]
+    assert len({s["run"] for pid, s in after.items() if pid != first[0]["point_id"]}) == 1
+    assert all(s["run"] != first[0]["run"] for p, s in after.items() if p != first[0]["point_id"])
+    # Same numbers as the uninterrupted sweep.
+    ref, res = open_study(serial_sweep[0]), open_study(out)
+    for var in RESULT_VARS:
+        np.testing.assert_allclose(res[var].values, ref[var].values, rtol=1e-10, atol=1e-14)
+    # A third call finds nothing to do.
+    again = run_sweep(load_study(TINY), out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)
+    assert again["ok"] == 4 and {s["run"] for s in statuses(out)} == {
+        s["run"] for s in after.values()
+    }
+
+
+def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
+    # One Newton iteration per solve cannot converge: that point fails at its first volume
+    # step; the other (the scene's 15) completes.
+    study_file = tmp_path / "fail.toml"
+    text = TINY.read_text().replace(
+        '"geometry.s" = [0.0, 0.5]\n"geometry.t" = [0.5, 0.6]',
+        '"solver.petsc.snes_max_it" = [1, 15]\n"geometry.t" = [0.5]',
+    )
+    study_file.write_text(text.replace("../../studies", str(ROOT / "studies")))
+    out = tmp_path / "sweep"
+    counts = run_sweep(
+        load_study(study_file), out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir
+    )
+    assert counts == {"ok": 1, "failed": 1, "invalid": 0, "pending": 0}
+    ds = open_study(out)
+    assert list(ds["status"].values[:, 0]) == ["failed", "ok"]
+    assert "first volume step failed" in ds["reason"].values[0, 0]
+    assert np.isnan(ds["W_in_mJ"].values[0, 0]) and ds["W_in_mJ"].values[1, 0] > 0
+    failed = next(s for s in statuses(out) if s["status"] == "failed")
+    assert failed["last_good_state"] == {"step": 0, "volume_change_mm3": 0.0, "pressure_mbar": 0.0}
+
+
+@pytest.mark.mpi
+def test_two_rank_sweeps_agree_with_one_rank(tmp_path, jit_dir):
+    comm = MPI.COMM_WORLD
+    if comm.size < 2:
+        pytest.skip("needs mpirun -n 2")
+    base = Path(comm.bcast(str(tmp_path), root=0))
+    jit = comm.bcast(str(jit_dir), root=0)
+    study = load_study(TINY)
+    # Reference: rank 0 alone, every point serial.
+    if comm.rank == 0:
+        run_sweep(study, base / "serial", MPI.COMM_SELF, progress=False, jit_cache_dir=jit)
+    comm.barrier()
+    # Two groups of one rank (points handed out dynamically), then one group of two ranks
+    # (each point's mesh distributed).
+    groups = run_sweep(study, base / "k1", comm, 1, progress=False, jit_cache_dir=jit)
+    shared = run_sweep(study, base / "k2", comm, 2, progress=False, jit_cache_dir=jit)
+    assert groups["ok"] == shared["ok"] == 4
+    if comm.rank == 0:
+        ref = open_study(base / "serial")
+        k1, k2 = open_study(base / "k1"), open_study(base / "k2")
+        assert set(k1["ranks"].values.ravel()) == {1} and set(k2["ranks"].values.ravel()) == {2}
+        for var in RESULT_VARS:
+            # One rank per point: the same arithmetic as the serial run.
+            np.testing.assert_allclose(k1[var].values, ref[var].values, rtol=1e-12, atol=1e-15)
+            # Distributed points: solver tolerance (Newton rtol ~1e-9 on a few steps).
+            np.testing.assert_allclose(k2[var].values, ref[var].values, rtol=1e-6, atol=1e-9)
