@@ -4,7 +4,11 @@ import sys
 
 import workbench  # noqa: F401  (dolfinx_solver first)
 
-BENCHMARKS = {"sphere": "benchmarks.sphere", "actuator": "benchmarks.actuator"}
+BENCHMARKS = {
+    "sphere": "benchmarks.sphere",
+    "actuator": "benchmarks.actuator",
+    "sweep": "benchmarks.sweep",
+}
 
 
 def main(argv: list[str]) -> int:

@@ -26,6 +26,7 @@ from geometry.dome import (
     WETTED,
     build_actuator_mesh,
     build_dome_model,
+    mesh_cache,
     validate,
 )
 from geometry.params import VARIANTS, DomeGeometry, MeshOptions
@@ -50,6 +51,7 @@ __all__ = [
     "MeshQualityError",
     "build_actuator_mesh",
     "build_dome_model",
+    "mesh_cache",
     "quality_report",
     "validate",
 ]

@@ -57,8 +57,14 @@ the pillar is glued), ``symmetry`` (y = 0, half variant), ``axis`` (r = 0, merid
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 import time
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import gmsh
@@ -659,6 +665,53 @@ def build_dome_model(
     }
 
 
+_MESH_CACHE: list[Path] = []
+
+
+@contextmanager
+def mesh_cache(folder: str | Path):
+    """Within the block, :func:`build_actuator_mesh` reuses meshes from ``folder``.
+
+    A mesh is keyed by a hash of its geometry, mesh options and variant; the first build writes
+    ``<key>.msh`` and ``<key>.json`` (its info dict) atomically, later builds (other points of a
+    sweep with the same geometry, e.g. a material or loading sweep) read them back instead of
+    running the CAD and the mesher again.
+    """
+    _MESH_CACHE.append(Path(folder))
+    try:
+        yield
+    finally:
+        _MESH_CACHE.pop()
+
+
+def _cached_build(geometry: DomeGeometry, mesh: MeshOptions, variant: str, msh_path):
+    """The gmsh build of :func:`build_actuator_mesh`, through the active mesh cache if any."""
+    if not _MESH_CACHE or msh_path is not None:
+        return build_dome_model(geometry, mesh, variant, msh_path, validate_first=False)
+    key = json.dumps([asdict(geometry), asdict(mesh), variant], sort_keys=True)
+    stem = _MESH_CACHE[-1] / hashlib.sha1(key.encode()).hexdigest()[:16]
+    msh, meta = stem.with_suffix(".msh"), stem.with_suffix(".json")
+    if msh.exists() and meta.exists():
+        t0 = time.perf_counter()
+        gmsh.open(str(msh))
+        info = json.loads(meta.read_text())
+        info["timing"] = {**info["timing"], "cached": True, "read": time.perf_counter() - t0}
+        return info
+    info = build_dome_model(geometry, mesh, variant, None, validate_first=False)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    tmp = stem.with_name(f"{stem.name}.{os.getpid()}.tmp.msh")
+    gmsh.write(str(tmp))
+    tmp.replace(msh)
+    tmp_meta = stem.with_name(f"{stem.name}.{os.getpid()}.tmp.json")
+    tmp_meta.write_text(json.dumps(info, default=_json_scalar))
+    tmp_meta.replace(meta)
+    return info
+
+
+def _json_scalar(obj):
+    return obj.item() if isinstance(obj, np.generic) else str(obj)
+
+
 def build_actuator_mesh(
     comm,
     geometry: DomeGeometry,
@@ -680,7 +733,7 @@ def build_actuator_mesh(
     gdim = 2 if variant == "axisymmetric" else 3
     return dolfinx_mesh_from_gmsh(
         comm,
-        lambda: build_dome_model(geometry, mesh, variant, msh_path, validate_first=False),
+        lambda: _cached_build(geometry, mesh, variant, msh_path),
         rank=rank,
         gdim=gdim,
     )

@@ -138,6 +138,8 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
     assert list(ds["status"].values[:, 0]) == ["failed", "ok"]
     assert "first volume step failed" in ds["reason"].values[0, 0]
     assert np.isnan(ds["W_in_mJ"].values[0, 0]) and ds["W_in_mJ"].values[1, 0] > 0
+    # Both points share the geometry: it was meshed once.
+    assert len(list((out / ".meshes").glob("*.msh"))) == 1
     failed = next(s for s in statuses(out) if s["status"] == "failed")
     assert failed["last_good_state"] == {"step": 0, "volume_change_mm3": 0.0, "pressure_mbar": 0.0}
 

@@ -9,6 +9,7 @@ Layout of a sweep folder ``DIR``::
     DIR/points/<id>/status.json   written last: ok / failed / invalid, reason, last good state
     DIR/.claims/<run>/<id>        which run is solving which point (dynamic hand-out)
     DIR/.jit/                     the sweep's form cache (compiled once, shared by all groups)
+    DIR/.meshes/                  meshes by geometry hash (points sharing a geometry mesh once)
 
 Scheduling: ``comm`` is split into groups of ``ranks_per_point`` ranks. The points still to do
 are ordered by estimated cost (dearest first); the leader of each free group walks that list
@@ -43,6 +44,7 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from geometry import mesh_cache
 from workbench import __version__
 from workbench.config import SettingsError
 from workbench.study import (
@@ -534,7 +536,8 @@ def run_sweep(
         monitor.start()
     group = comm.Split(color=comm.rank // k, key=comm.rank)
     try:
-        with jit_cache(Path(jit_cache_dir) if jit_cache_dir else out / ".jit"):
+        jit = Path(jit_cache_dir) if jit_cache_dir else out / ".jit"
+        with jit_cache(jit), mesh_cache(out / ".meshes"):
             for point in todo:
                 claimed = _claim(out, run_id, point) if group.rank == 0 else None
                 if group.bcast(claimed, root=0):
