@@ -15,24 +15,41 @@ from mpi4py import MPI
 _LOGGER = logging.getLogger("workbench")
 
 
-def setup_logging(comm: MPI.Comm, logfile: str | Path | None = None, verbose: bool = True) -> None:
-    """Log to stdout (if ``verbose``) and to ``logfile`` on rank 0 only."""
-    _LOGGER.handlers.clear()
-    _LOGGER.propagate = False
-    _LOGGER.setLevel(logging.INFO)
+def setup_logging(
+    comm: MPI.Comm,
+    logfile: str | Path | None = None,
+    verbose: bool = True,
+    name: str = "workbench",
+) -> None:
+    """Log to stdout (if ``verbose``) and to ``logfile`` on rank 0 only.
+
+    Args:
+        comm: Only its rank 0 logs.
+        logfile: Appended to, with time stamps.
+        verbose: Also print to stdout.
+        name: The logger (``"workbench"``; a sweep's own messages use ``"workbench.sweep"``).
+    """
+    logger = logging.getLogger(name)
+    logger.handlers.clear()
+    logger.propagate = False
+    logger.setLevel(logging.INFO)
     if comm.rank != 0:
-        _LOGGER.addHandler(logging.NullHandler())
+        logger.addHandler(logging.NullHandler())
         return
-    fmt = logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S")
     if verbose:
         h = logging.StreamHandler(sys.stdout)
         h.setFormatter(logging.Formatter("%(message)s"))
-        _LOGGER.addHandler(h)
+        logger.addHandler(h)
     if logfile is not None:
         Path(logfile).parent.mkdir(parents=True, exist_ok=True)
-        fh = logging.FileHandler(logfile, mode="a")
-        fh.setFormatter(fmt)
-        _LOGGER.addHandler(fh)
+        logger.addHandler(file_handler(logfile))
+
+
+def file_handler(logfile: str | Path) -> logging.FileHandler:
+    """A time-stamped handler appending to ``logfile``."""
+    fh = logging.FileHandler(logfile, mode="a")
+    fh.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
+    return fh
 
 
 def info(comm: MPI.Comm, msg: str) -> None:

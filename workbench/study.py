@@ -48,21 +48,17 @@ from workbench.config import (
 STUDY_KEYS = ["title", "scene", "combine", "ranks_per_point", "qois", "set", "derived"]
 RANGE_KEYS = {"start", "stop", "num", "step"}
 
-# QoIs collected by default: the primary device's (volume control) thresholds, hysteresis and
-# pillar loop, plus the pressure-controlled thresholds (a snap-back pressure below zero means
-# the everted dome stays everted at zero pressure: bistable).
-DEFAULT_QOIS = [
-    "snap_through_pressure_mbar",
-    "snap_back_pressure_mbar",
-    "hysteresis_ratio",
-    "W_in_mJ",
-    "W_out_mJ",
-    "swept_area_mm2",
-    "tip_extent_x_mm",
-    "tip_extent_y_mm",
-    "pressure:snap_through_pressure_mbar",
-    "pressure:snap_back_pressure_mbar",
-]
+# QoIs collected besides the primary device's (workbench.actuator.QOI_KEYS): the pressure-
+# controlled thresholds (a snap-back pressure below zero means the everted dome stays everted
+# at zero pressure: bistable).
+EXTRA_QOIS = ["pressure:snap_through_pressure_mbar", "pressure:snap_back_pressure_mbar"]
+
+
+def default_qois() -> list[str]:
+    """Every QoI of the primary device, then the pressure-controlled thresholds."""
+    from workbench.actuator import QOI_KEYS
+
+    return [*QOI_KEYS, *EXTRA_QOIS]
 
 
 def qoi_variable(qoi: str) -> str:
@@ -257,7 +253,7 @@ class Study:
     axes: dict[str, list[float]]
     combine: str = "product"
     ranks_per_point: int = 1
-    qois: list[str] = field(default_factory=lambda: list(DEFAULT_QOIS))
+    qois: list[str] = field(default_factory=default_qois)
     derived: dict[str, str] = field(default_factory=dict)
     definition: dict = field(default_factory=dict)
 
@@ -395,7 +391,7 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         if not isinstance(text, str):
             raise SettingsError(f"study.derived.{key} must be an expression string")
         evaluate_expression(text, base, key)
-    qois = table.get("qois", list(DEFAULT_QOIS))
+    qois = table.get("qois", default_qois())
     from workbench.actuator import QOI_KEYS
 
     for q in qois:

@@ -33,7 +33,6 @@ import json
 import logging
 import os
 import shutil
-import sys
 import threading
 import time
 import traceback
@@ -47,6 +46,7 @@ from mpi4py import MPI
 from geometry import mesh_cache
 from workbench import __version__
 from workbench.config import SettingsError
+from workbench.log import file_handler, setup_logging
 from workbench.study import (
     DEFAULT_COST_COEFFICIENT,
     Study,
@@ -67,18 +67,7 @@ def _log(comm: MPI.Comm, msg: str) -> None:
 
 def setup_sweep_logging(comm: MPI.Comm, logfile: Path, verbose: bool = True) -> None:
     """Sweep messages: stdout and ``logfile`` on rank 0 of ``comm`` (points log to their folder)."""
-    SWEEP_LOGGER.handlers.clear()
-    SWEEP_LOGGER.propagate = False
-    SWEEP_LOGGER.setLevel(logging.INFO)
-    if comm.rank != 0:
-        SWEEP_LOGGER.addHandler(logging.NullHandler())
-        return
-    logfile.parent.mkdir(parents=True, exist_ok=True)
-    fh = logging.FileHandler(logfile, mode="a")
-    fh.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
-    SWEEP_LOGGER.addHandler(fh)
-    if verbose:
-        SWEEP_LOGGER.addHandler(logging.StreamHandler(sys.stdout))
+    setup_logging(comm, logfile, verbose, name=SWEEP_LOGGER.name)
 
 
 def point_folder(out: Path, point: StudyPoint) -> Path:
@@ -155,9 +144,7 @@ class _PointLog:
         self.logger.propagate = False
         self.logger.setLevel(logging.INFO)
         if self.comm.rank == 0:
-            fh = logging.FileHandler(self.folder / "workbench.log", mode="a")
-            fh.setFormatter(logging.Formatter("%(asctime)s %(message)s", datefmt="%H:%M:%S"))
-            self.logger.addHandler(fh)
+            self.logger.addHandler(file_handler(self.folder / "workbench.log"))
         else:
             self.logger.addHandler(logging.NullHandler())
         return self
