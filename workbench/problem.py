@@ -83,6 +83,29 @@ class Formulation:
         return self.surface_quadrature_degree or 2 * self.degree + 2
 
 
+@dataclass(frozen=True)
+class ResidualContext:
+    """What an ``extra_residual`` hook of :class:`CavityProblem` may build its form from.
+
+    Attributes:
+        space: The (possibly mixed) space of the state.
+        state: The state Function (u, or (u, p_s) for the mixed formulation).
+        u: The displacement part of the state (UFL).
+        test: The test function of ``space``.
+        d_energy: dPi_s/du . test (UFL form, before the extra term is added).
+        dx: The volume measure with the formulation's quadrature degree.
+        material: The material on the mesh (moduli as Constants, region stiffness applied).
+    """
+
+    space: object
+    state: object
+    u: object
+    test: object
+    d_energy: object
+    dx: object
+    material: object
+
+
 class CavityProblem:
     """Equilibrium of a hyperelastic body loaded through one air cavity.
 
@@ -105,6 +128,9 @@ class CavityProblem:
         region_stiffness: ``{cell_tag: factor}``: mu and kappa are multiplied by the factor in
             those cells (e.g. the tip disc under a glued pillar). A cell-wise (DG0) field, so a
             sweep can change it without recompiling.
+        extra_residual: Optional ``f(ResidualContext) -> ufl.Form``, a form linear in the test
+            function that is added to dPi_s/du . v before the Jacobian is derived (inertia and
+            damping of :mod:`workbench.dynamics`). None (default): forms and cost unchanged.
     """
 
     def __init__(
@@ -124,6 +150,7 @@ class CavityProblem:
         name: str = "cavity",
         cell_tags=None,
         region_stiffness: dict[int, float] | None = None,
+        extra_residual=None,
     ):
         self.comm = comm
         self.mesh = mesh
@@ -201,6 +228,10 @@ class CavityProblem:
         volume = cavity_volume_form(u, ds_wetted)
         # Residual pieces: dPi_s/du . v and dV/du . v; Jacobian of dPi_s - p dV.
         d_energy = ufl.derivative(energy, self.state, v)
+        if extra_residual is not None:
+            d_energy = d_energy + extra_residual(
+                ResidualContext(space, self.state, u, v, d_energy, dx, self.material)
+            )
         d_volume = ufl.derivative(volume, self.state, v)
         jacobian = ufl.derivative(d_energy - self.pressure * d_volume, self.state, dw)
 
@@ -254,6 +285,10 @@ class CavityProblem:
         self.state.x.array[:n] = arr[:n]
         self.state.x.scatter_forward()
         self.pressure.value = self.system.multiplier(x)
+
+    def invalidate(self) -> None:
+        """Forget the cached residual pieces (after changing coefficients other than the state)."""
+        self._cache_key = None
 
     def get_state(self) -> np.ndarray:
         """A copy of this rank's part of the bordered solution vector."""

@@ -96,8 +96,13 @@ class SphereCase:
         return exact.thick_sphere_pressure_maximum(self.inner_radius, self.outer_radius, self.mu)
 
 
-def build_problem(comm: MPI.Comm, case: SphereCase, snes_options: dict | None = None):
-    """Mesh the octant and set up the cavity problem at rest under the case's device."""
+def build_problem(
+    comm: MPI.Comm, case: SphereCase, snes_options: dict | None = None, extra_residual=None
+):
+    """Mesh the octant and set up the cavity problem at rest under the case's device.
+
+    ``extra_residual`` is passed to :class:`CavityProblem` (e.g. :mod:`workbench.dynamics`).
+    """
     from geometry.sphere import INNER, SYM_X, SYM_Y, SYM_Z, sphere_octant_mesh
 
     mesh_data, mesh_info = sphere_octant_mesh(
@@ -127,6 +132,7 @@ def build_problem(comm: MPI.Comm, case: SphereCase, snes_options: dict | None = 
         symmetry_factor=8.0,
         snes_options=snes_options,
         name="sphere",
+        extra_residual=extra_residual,
     )
     return problem, mesh_info
 
