@@ -14,8 +14,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
+# The actuator scene at its default fidelity (README). One BLAS thread: on the shared 2-core
+# machine OpenBLAS threads made the LU 1.3x and a 23k-dof dot product 7x slower.
 demo: $(STAMP)
-	$(PY) -m workbench demo --out $(OUT)/demo
+	OPENBLAS_NUM_THREADS=1 $(PY) -m workbench demo --out $(OUT)/demo
 
 test: test-serial test-mpi
 

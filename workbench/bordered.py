@@ -11,6 +11,13 @@ row, a stored (p, p) entry): DOLFINx assembles K through a local-to-global map w
 indices, the border is added with global indices. The pattern never changes, so MUMPS reuses its
 symbolic factorisation across Newton iterations and load steps. (MatNest -> AIJ conversion crashes
 in this PETSc build, which is why the matrix is assembled directly.)
+
+Jacobian reuse (:meth:`BorderedSystem.enable_jacobian_reuse`, off by default): one Newton
+iteration costs a Jacobian assembly plus a numerical LU, an iteration with the last factorisation
+(a chord iteration) only a residual and two triangular solves, about 15x less on the actuator. The
+Jacobian is rebuilt when the residual contracts by less than a factor ``ratio`` per iteration,
+so the iteration is Newton where it needs to be and a chord method where the old factorisation
+still contracts; the converged state satisfies the same residual tolerance either way.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ class SolverTimings:
     linear_solve: float = 0.0
     iterations: int = 0
     solves: int = 0
+    jacobians: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -156,11 +164,29 @@ class BorderedSystem:
         snes.getKSP().setFromOptions()
         self.snes = snes
         self.timings = SolverTimings()
+        self.reuse_ratio = 0.0  # 0: a fresh Jacobian every iteration (plain Newton)
+        self.max_jacobians = 0
+        self._norms: list[float] = []  # residual norms of the current solve
+        self._fresh: list[bool] = []  # per iteration: was the Jacobian rebuilt
 
         # Set by the owner of the physics (see workbench.problem.CavityProblem.attach).
         self.evaluate_residual: Callable[[PETSc.Vec], None] | None = None
         self.evaluate_jacobian: Callable[[PETSc.Mat], None] | None = None
         self.update_state: Callable[[PETSc.Vec], None] | None = None
+
+    def enable_jacobian_reuse(self, ratio: float, max_jacobians: int) -> None:
+        """Keep the last factorisation while it contracts the residual (see module docstring).
+
+        Args:
+            ratio: Rebuild the Jacobian when ||F_k|| > ratio ||F_k-1||. A chord iteration
+                contracts linearly but costs about 1/15 of a Newton iteration here, so it pays
+                while it at least halves the residual (0.5).
+            max_jacobians: Fail fast: declare divergence (DIVERGED_MAX_IT) when a solve needs
+                more fresh Jacobians than this (``snes_max_it`` still bounds all iterations).
+        """
+        self.reuse_ratio = float(ratio)
+        self.max_jacobians = int(max_jacobians)
+        self.snes.setConvergenceTest(self._convergence_test)
 
     # -- helpers used by the physics --------------------------------------------------------
 
@@ -203,19 +229,30 @@ class BorderedSystem:
             )
             A.setValue(N, N, corner, addv=PETSc.InsertMode.ADD_VALUES)
 
-    def assemble_field_block(self, A: PETSc.Mat, constants, coefficients) -> None:
-        """Assemble K into A through the unrolled local-to-global map; unit diagonal on BCs."""
+    def assemble_field_block(
+        self, A: PETSc.Mat, constants, coefficients, apply_bcs: bool = True
+    ) -> None:
+        """Assemble K into A through the unrolled local-to-global map; unit diagonal on BCs.
+
+        With ``apply_bcs = False`` the Dirichlet rows and columns are kept (the block is then
+        shared by problems that differ only in their conditions, see :meth:`apply_bcs`).
+        """
         _cpp.fem.petsc.assemble_matrix(
             A,
             self.jacobian_form._cpp_object,
             constants,
             coefficients,
-            [bc._cpp_object for bc in self.bcs],
+            [bc._cpp_object for bc in self.bcs] if apply_bcs else [],
             True,
         )
-        # Dirichlet rows and columns were zeroed by the assembler: put 1 on their diagonal.
-        for i in self.bc_owned + self.row_start:
-            A.setValue(int(i), int(i), 1.0, addv=PETSc.InsertMode.ADD_VALUES)
+        if apply_bcs:
+            # Dirichlet rows and columns were zeroed by the assembler: put 1 on their diagonal.
+            for i in self.bc_owned + self.row_start:
+                A.setValue(int(i), int(i), 1.0, addv=PETSc.InsertMode.ADD_VALUES)
+
+    def apply_bcs(self, A: PETSc.Mat) -> None:
+        """Zero this system's Dirichlet rows and columns of an assembled A, 1 on the diagonal."""
+        A.zeroRowsColumns((self.bc_owned + self.row_start).astype(PETSc.IntType), diag=1.0)
 
     # -- SNES callbacks ---------------------------------------------------------------------
 
@@ -225,32 +262,87 @@ class BorderedSystem:
         self.evaluate_residual(F)
         self.timings.residual += time.perf_counter() - t0
 
+    def _keep_jacobian(self) -> bool:
+        """Whether the next iteration is a chord iteration (Jacobian reuse only)."""
+        # Every solve starts with a fresh Jacobian: the previous state's factorisation, tried
+        # as the first chord iteration, reduced the actuator's residual by 1-10 % only.
+        norms = self._norms
+        return (
+            self.reuse_ratio > 0.0 and len(norms) >= 2 and norms[-1] <= self.reuse_ratio * norms[-2]
+        )
+
     def _jacobian_callback(self, snes, x, J, P):
+        if self._keep_jacobian():
+            # An unchanged matrix state: PCSetUp keeps the factorisation.
+            self._fresh.append(False)
+            return
         t0 = time.perf_counter()
         self.update_state(x)
         P.zeroEntries()
         self.evaluate_jacobian(P)
         P.assemble()
+        self._fresh.append(True)
+        self.timings.jacobians += 1
         self.timings.jacobian += time.perf_counter() - t0
 
+    def _convergence_test(self, snes, its, norms):
+        """SNES's default test (atol, rtol, NaN) plus the fail-fast count of fresh Jacobians."""
+        fnorm = norms[2]
+        self._norms.append(fnorm)
+        rtol, atol, _, _ = snes.getTolerances()
+        reason = PETSc.SNES.ConvergedReason
+        if not np.isfinite(fnorm):
+            return reason.DIVERGED_FNORM_NAN
+        if fnorm < atol:
+            return reason.CONVERGED_FNORM_ABS
+        if its > 0 and fnorm <= rtol * self._norms[0]:
+            return reason.CONVERGED_FNORM_RELATIVE
+        if self.max_jacobians and sum(self._fresh) >= self.max_jacobians and self._fresh[-1]:
+            # The last allowed Newton iteration did not converge: give up (the caller cuts
+            # the step) unless the chord iterations that follow still contract.
+            if len(self._norms) < 2 or self._norms[-1] > self.reuse_ratio * self._norms[-2]:
+                return reason.DIVERGED_MAX_IT
+        return reason.ITERATING
+
     def solve(self) -> SolveResult:
-        """Run SNES from the current contents of :attr:`x` (the initial guess)."""
+        """Run SNES from the current contents of :attr:`x` (the initial guess).
+
+        With Jacobian reuse, a solve that fails in a chord iteration is repeated once from the
+        same guess as plain Newton. ``extra`` of the result holds the number of fresh Jacobians
+        of the last attempt and its residual norms.
+        """
         t0 = time.perf_counter()
         r0, j0 = self.timings.residual, self.timings.jacobian
-        self.snes.solve(None, self.x)
+        ratio = self.reuse_ratio
+        guess = self.x.copy() if ratio > 0.0 else None
+        its = 0
+        try:
+            for attempt in (0, 1) if guess is not None else (0,):
+                if attempt:  # retry as plain Newton from the same guess
+                    self.reuse_ratio = 0.0
+                    guess.copy(self.x)
+                self._norms, self._fresh = [], []
+                self.snes.solve(None, self.x)
+                reason = self.snes.getConvergedReason()
+                its += self.snes.getIterationNumber()
+                fnorm = self.snes.getFunctionNorm()
+                converged = reason > 0 and np.isfinite(fnorm)
+                if converged or not self._fresh or self._fresh[-1]:
+                    break  # a failure with a fresh Jacobian is Newton's own: no retry
+        finally:
+            self.reuse_ratio = ratio
+            if guess is not None:
+                guess.destroy()
         elapsed = time.perf_counter() - t0
         self.timings.linear_solve += (
             elapsed - (self.timings.residual - r0) - (self.timings.jacobian - j0)
         )
-        reason = self.snes.getConvergedReason()
-        its = self.snes.getIterationNumber()
         self.timings.iterations += its
         self.timings.solves += 1
-        fnorm = self.snes.getFunctionNorm()
         name = _REASONS.get(reason, str(reason))
-        converged = reason > 0 and np.isfinite(fnorm)
         self.update_state(self.x)
-        return SolveResult(converged, name, its, float(fnorm))
+        extra = {"jacobians": sum(self._fresh), "history": list(self._norms)}
+        return SolveResult(converged, name, its, float(fnorm), extra)
 
     def destroy(self) -> None:
         """Free the PETSc objects."""

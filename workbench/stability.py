@@ -22,6 +22,7 @@ traced path does not follow, e.g. a non-axisymmetric mode).
 from __future__ import annotations
 
 import numpy as np
+from dolfinx import fem
 from petsc4py import PETSc
 
 from workbench.cavity import PressureControl, VolumeControl
@@ -56,20 +57,37 @@ class InertiaProbe:
         self.matrix = problem.system.A.duplicate()
         self.matrix.setLGMap(*problem.system.A.getLGMap())
 
-    def negative_pivots(self) -> int:
-        """n_neg of the volume-controlled Jacobian at the current state (collective)."""
-        pb = self.problem
-        device = pb.control
-        pb.control = VolumeControl(target=pb.cavity_volume())
+    def negative_pivots(self, field_block: PETSc.Mat | None = None) -> int:
+        """n_neg of the volume-controlled Jacobian at the current state (collective).
+
+        Args:
+            field_block: K - p V'' at the current state without Dirichlet conditions (from
+                :func:`assemble_unconstrained`); assembled here if not given.
+        """
         A = self.matrix
-        A.zeroEntries()
-        pb._evaluate_jacobian(A)
+        if field_block is None:
+            pb = self.problem
+            device = pb.control
+            pb.control = VolumeControl(target=pb.cavity_volume())
+            A.zeroEntries()
+            pb._evaluate_jacobian(A)
+            pb.control = device
+        else:
+            field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            self.problem.system.apply_bcs(A)
+            self._add_border(A)
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        pb.control = device
         self.ksp.setOperators(A)
         self.ksp.setUp()
         return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+
+    def _add_border(self, A: PETSc.Mat) -> None:
+        """Volume control's border: column -V', row -V'^T (g = -(V - V_t) / k, g_V k = -1)."""
+        pb = self.problem
+        _, d_volume, _ = pb._pieces()
+        full = pb.system.gather_to_owner(d_volume)
+        pb.system.add_border(A, -d_volume, None if full is None else -full, 0.0)
 
     def destroy(self) -> None:
         self.ksp.destroy()
@@ -87,17 +105,20 @@ class AntisymmetricProbe(InertiaProbe):
 
     ``mirror_problem`` is a second :class:`workbench.problem.CavityProblem` on the same mesh and
     space whose mirror-plane condition is antisymmetric (u_x = u_z = 0 instead of u_y = 0). At
-    the state of ``problem`` (copied in) the pressure is frozen and decoupled, because an
-    antisymmetric perturbation does not change the full device's volume; the count minus the
-    count at rest is the number of unstable antisymmetric modes: the mirror symmetry assumed by
-    the half model is lost when it becomes positive.
+    the state of ``problem`` the pressure is frozen and decoupled, because an antisymmetric
+    perturbation does not change the full device's volume: the matrix is [[K_a, 0], [0, 1]],
+    K_a the field block under the antisymmetric conditions. The count minus the count at rest
+    is the number of unstable antisymmetric modes: the mirror symmetry assumed by the half
+    model is lost when it becomes positive.
     """
 
     def __init__(self, problem, mirror_problem):
         super().__init__(mirror_problem)
         self.source = problem
 
-    def negative_pivots(self) -> int:
+    def negative_pivots(self, field_block: PETSc.Mat | None = None) -> int:
+        if field_block is not None:  # the same K, other Dirichlet rows (same space and state)
+            return super().negative_pivots(field_block)
         mirror, src = self.problem, self.source
         mirror.state.x.array[:] = src.state.x.array
         mirror.state.x.scatter_forward()
@@ -112,6 +133,26 @@ class AntisymmetricProbe(InertiaProbe):
         self.ksp.setOperators(A)
         self.ksp.setUp()
         return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+
+    def _add_border(self, A: PETSc.Mat) -> None:
+        system = self.problem.system
+        row = np.zeros(system.n_global) if system.owns_multiplier else None
+        system.add_border(A, np.zeros(system.n_owned), row, 1.0)
+
+
+def assemble_unconstrained(problem, matrix: PETSc.Mat) -> PETSc.Mat:
+    """K - p V'' of ``problem`` at its current state, no Dirichlet conditions, no border.
+
+    One assembly serves both probes of a state (they differ only in their Dirichlet rows and
+    their border); ``matrix`` has the bordered pattern (e.g. ``problem.system.A.duplicate()``).
+    """
+    matrix.zeroEntries()
+    jacobian = problem.system.jacobian_form
+    problem.system.assemble_field_block(
+        matrix, fem.pack_constants(jacobian), fem.pack_coefficients(jacobian), apply_bcs=False
+    )
+    matrix.assemble()
+    return matrix
 
 
 def path_slope_dv_dp(volume: np.ndarray, pressure: np.ndarray) -> np.ndarray:

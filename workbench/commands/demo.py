@@ -1,12 +1,17 @@
-"""``workbench demo --out DIR``: the main job on its built-in default.
+"""``workbench demo --out DIR``: the main job, the reference actuator scene at its default fidelity.
 
-Until the actuator scene lands this is the thick-sphere verification (volume control through the
-pressure maximum), which writes ``DIR/sphere.json`` and ``DIR/sphere.png``.
+Runs ``studies/scenes/eccentric_dome.toml`` as ``workbench run`` does (half model, mixed P2-P1,
+the mesh size chosen by the benchmark ladder, see the README) and writes ``DIR/summary.json``,
+``DIR/results.nc``, the plots (``pv.png``, ``trajectory.png``, ``tilt.png``) and the pictures
+(``frames/``, ``cycle.gif``, ``section.png``). ``--set key=value`` overrides scene keys as for
+``workbench run``. The thick-sphere verification is ``workbench verify sphere``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+SCENE = Path(__file__).resolve().parents[2] / "studies" / "scenes" / "eccentric_dome.toml"
 
 
 def add_parser(p) -> None:
@@ -15,16 +20,14 @@ def add_parser(p) -> None:
 
 
 def main(args) -> int:
-    """Run the default job."""
+    """Run the reference actuator scene."""
     from mpi4py import MPI
 
+    from workbench.commands.run import load_scene, run_loaded_scene
     from workbench.log import setup_logging
-    from workbench.verify_sphere import SphereCase, log_summary, run_sphere, write_outputs
 
     comm = MPI.COMM_WORLD
     out = Path(args.out)
     setup_logging(comm, args.log or out / "workbench.log")
-    result = run_sphere(comm, SphereCase(), show_progress=not args.no_progress)
-    write_outputs(comm, result, out)
-    log_summary(comm, result)
-    return 0 if result["status"] == "complete" else 1
+    scene = load_scene(SCENE, args.set)
+    return run_loaded_scene(scene, out, comm, progress=not args.no_progress)
