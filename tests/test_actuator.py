@@ -22,12 +22,14 @@ SMALL = [
     "loading.volume_change=29.0",
     "outputs.fields=false",
 ]
+# The fundamental (axisymmetric) path: bifurcations are detected, not followed.
+FUNDAMENTAL = [*SMALL, "branching.enabled=false"]
 
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("dome")
-    scene = load_scene("studies/scenes/eccentric_dome.toml", SMALL)
+    scene = load_scene("studies/scenes/eccentric_dome.toml", FUNDAMENTAL)
     code = run_scene(scene, out, MPI.COMM_WORLD, progress=False)
     summary = json.loads((out / "summary.json").read_text())
     import xarray as xr
@@ -104,3 +106,44 @@ def test_pressure_control_reproduces_the_traced_stable_branch():
         pb.control.target = a["pressure"][k]
         assert pb.solve().converged
         assert pb.cavity_volume() == pytest.approx(a["cavity_volume"][k], rel=1e-8)
+
+
+@pytest.fixture(scope="module")
+def switched_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dome_switched")
+    scene = load_scene("studies/scenes/eccentric_dome.toml", [*SMALL, "outputs.frames=false"])
+    assert run_scene(scene, out, MPI.COMM_WORLD, progress=False) == 0
+    import xarray as xr
+
+    summary = json.loads((out / "summary.json").read_text())
+    return summary, xr.load_dataset(out / "results.nc", engine="h5netcdf")
+
+
+def test_branch_switching_follows_the_tilting_mode_of_the_concentric_dome(small_run, switched_run):
+    # On the axisymmetric path the cap loses stability under volume control to a
+    # non-axisymmetric mode at ~139 mbar, well before its axisymmetric pressure maximum
+    # (~180 mbar). With branch switching the follower locates that bifurcation, steps along the
+    # critical mode and follows the new branch: the pillar tilts (a cos(theta) mode, which the
+    # half model admits) and the pressure falls, so the snap under volume control starts at the
+    # bifurcation. Measured: switch at 139.2 mbar (1 rank, 7.9k dofs), tilt > 15 deg by
+    # V - V0 = 15 mm^3, volume-control snap-through 139.2 mbar (none on the fundamental path).
+    _, _, fundamental, ds_f = small_run
+    summary, ds = switched_run
+    events = [e for e in summary["branch_events"] if e["switched"]]
+    assert len(events) >= 1
+    first = events[0]
+    p_max_fundamental = ds_f["pressure_mbar"].values.max()
+    assert first["pressure"] / 1e-4 < 0.9 * p_max_fundamental
+    # The switching step is an equilibrium next to the critical state (same volume to 1 %).
+    assert first["branch_volume"] == pytest.approx(first["volume"], rel=1e-2)
+    # The new branch breaks the axial symmetry (tilt) and carries the pressure down.
+    assert np.max(np.abs(ds["tilt_deg"].values)) > 5.0
+    assert np.max(np.abs(ds_f["tilt_deg"].values)) < 5.0
+    assert summary["snap_through_pressure_mbar"] == pytest.approx(
+        first["pressure"] / 1e-4, rel=1e-9
+    )
+    # On the fundamental path the volume-controlled dome snaps (if at all before 29 mm^3: a
+    # narrow volume fold near 27.5 mm^3, which the step sampling may or may not resolve) far
+    # above the bifurcation.
+    st_fundamental = fundamental["snap_through_pressure_mbar"]
+    assert st_fundamental is None or st_fundamental > 1.2 * summary["snap_through_pressure_mbar"]

@@ -27,6 +27,9 @@ def test_reference_scene_resolves():
         ("loading.volume_change=-5", "loading.volume_change"),
         ("loading.devices=['syringe']", "loading.devices"),
         ("mesh.order=3", "mesh.order"),
+        ("branching.amplitude=-1.0", "branching.amplitude"),
+        ("branching.bisections=50", "branching.bisections"),
+        ("stability.inertia=false", "branching.enabled = true needs stability.inertia"),
     ],
 )
 def test_bad_values_are_named(override, message):

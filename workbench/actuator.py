@@ -36,13 +36,20 @@ from mpi4py import MPI
 
 from workbench import MBAR, __version__
 from workbench.arclength import ArcLengthFollower, ArcLengthSettings
+from workbench.branching import BranchSettings, BranchSwitcher
 from workbench.cavity import P_ATM, VolumeControl
 from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.dynamics import DynamicSettings
 from workbench.hysteresis import along_path, device_cycle, loop_area
 from workbench.log import info
 from workbench.materials import NeoHookean
 from workbench.problem import CavityProblem, Formulation
-from workbench.stability import AntisymmetricProbe, InertiaProbe, classify
+from workbench.stability import (
+    AntisymmetricProbe,
+    InertiaProbe,
+    assemble_unconstrained,
+    classify,
+)
 
 SCENE_TABLES = [
     "scene",
@@ -55,6 +62,9 @@ SCENE_TABLES = [
     "solver",
     "outputs",
     "fidelity",
+    "stability",
+    "dynamics",
+    "branching",
 ]
 
 # The paper's numbers (Li et al.; see shared/REFERENCE.md), for the printed comparison.
@@ -89,11 +99,18 @@ class ActuatorSettings:
         path: Arc-length step control.
         length_scale: Displacement unit of the arc-length metric (mm).
         petsc: PETSc options of the solver (``[solver.petsc]``).
+        jacobian_reuse: Rebuild the Jacobian only when the residual contracts by less than
+            this factor per iteration (``[solver] jacobian_reuse``; 0 = plain Newton).
+        max_jacobians: Fail fast: a step needing more fresh Jacobians is cut (0 = no limit).
         fields: Write displacement fields (VTX .bp) for ParaView.
         frames: Store vertex displacements for pictures (``fields.nc``).
         error_estimate: Also run a coarser mesh and report Richardson error estimates.
         coarse_factor: Mesh-size ratio of that coarser run.
         stability: Count unstable modes per device at every state (one LDL^T each).
+        mirror_check: Half model: also count the antisymmetric modes (a second LDL^T).
+        dynamics: The optional dynamic flux cycle (``[dynamics]``, :mod:`workbench.dynamics`).
+        branching: Branch switching at bifurcations (``[branching]``,
+            :mod:`workbench.branching`); needs the stability probe.
     """
 
     geometry: object
@@ -110,11 +127,16 @@ class ActuatorSettings:
     path: ArcLengthSettings = field(default_factory=ArcLengthSettings)
     length_scale: float = 0.1
     petsc: dict = field(default_factory=dict)
+    jacobian_reuse: float = 0.0
+    max_jacobians: int = 0
     fields: bool = True
     frames: bool = True
     error_estimate: bool = False
     coarse_factor: float = 1.5
     stability: bool = True
+    mirror_check: bool = True
+    dynamics: DynamicSettings = field(default_factory=DynamicSettings)
+    branching: BranchSettings = field(default_factory=BranchSettings)
 
     @classmethod
     def from_scene(cls, scene: dict) -> ActuatorSettings:
@@ -159,6 +181,8 @@ class ActuatorSettings:
                 "growth",
                 "cut",
                 "easy_iterations",
+                "easy_jacobians",
+                "max_turn",
                 "max_steps",
                 "initial_step",
             ],
@@ -169,13 +193,13 @@ class ActuatorSettings:
         check_range("path.max_step", path.max_step, 0.0, 1e3, low_open=True)
         check_range("path.max_steps", path.max_steps, 1, 100000)
         solver = scene.get("solver", {})
-        check_keys("solver", solver, ["petsc"])
+        check_keys("solver", solver, ["petsc", "jacobian_reuse", "max_jacobians"])
         outputs = scene.get("outputs", {})
         check_keys("outputs", outputs, ["fields", "frames"])
         fidelity = scene.get("fidelity", {})
         check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
         stability = scene.get("stability", {})
-        check_keys("stability", stability, ["inertia"])
+        check_keys("stability", stability, ["inertia", "mirror"])
         return cls(
             geometry=geometry,
             mesh=mesh,
@@ -211,6 +235,12 @@ class ActuatorSettings:
                 "path.length_scale", path_d.get("length_scale", 0.1), 0.0, 100.0, low_open=True
             ),
             petsc=dict(solver.get("petsc", {})),
+            jacobian_reuse=check_range(
+                "solver.jacobian_reuse", solver.get("jacobian_reuse", 0.0), 0.0, 1.0, high_open=True
+            ),
+            max_jacobians=int(
+                check_range("solver.max_jacobians", solver.get("max_jacobians", 0), 0, 1000)
+            ),
             fields=bool(outputs.get("fields", True)),
             frames=bool(outputs.get("frames", True)),
             error_estimate=bool(fidelity.get("error_estimate", False)),
@@ -220,6 +250,12 @@ class ActuatorSettings:
                 1.0,
                 4.0,
                 low_open=True,
+            ),
+            stability=bool(stability.get("inertia", True)),
+            mirror_check=bool(stability.get("mirror", True)),
+            dynamics=DynamicSettings.from_dict(scene.get("dynamics", {})),
+            branching=BranchSettings.from_dict(
+                scene.get("branching", {}), stability=bool(stability.get("inertia", True))
             ),
         )
 
@@ -232,7 +268,7 @@ class ActuatorModel:
         settings: Resolved scene.
     """
 
-    def __init__(self, comm: MPI.Comm, settings: ActuatorSettings):
+    def __init__(self, comm: MPI.Comm, settings: ActuatorSettings, extra_residual=None):
         from geometry import CLAMP, SHELL, SYMMETRY, TIP, TIP_TOP, WETTED, build_actuator_mesh
 
         self.comm = comm
@@ -249,7 +285,7 @@ class ActuatorModel:
         dirichlet = [(CLAMP, [0, 1, 2])] + ([(SYMMETRY, [1])] if half else [])
         t0 = time.perf_counter()
 
-        def cavity_problem(dirichlet_conditions, name):
+        def cavity_problem(dirichlet_conditions, name, extra=None):
             return CavityProblem(
                 comm,
                 mesh,
@@ -265,12 +301,13 @@ class ActuatorModel:
                 cell_tags=mesh_data.cell_tags,
                 region_stiffness={TIP: settings.tip_stiffness},
                 name=name,
+                extra_residual=extra,
             )
 
-        self.problem = cavity_problem(dirichlet, "actuator")
+        self.problem = cavity_problem(dirichlet, "actuator", extra_residual)
         # Same mesh and space with the antisymmetric mirror condition: the symmetry check.
         self.mirror_problem = None
-        if half and settings.stability:
+        if half and settings.stability and settings.mirror_check:
             self.mirror_problem = cavity_problem([(CLAMP, [0, 1, 2]), (SYMMETRY, [0, 2])], "mirror")
         self.time_setup = time.perf_counter() - t0
         self.rest_volume = self.problem.cavity_volume()
@@ -400,9 +437,11 @@ def trace(
     t_start = time.perf_counter()
     model = ActuatorModel(comm, settings)
     pb = model.problem
+    if settings.jacobian_reuse > 0.0 or settings.max_jacobians:
+        pb.system.enable_jacobian_reuse(settings.jacobian_reuse, settings.max_jacobians)
     v0 = model.rest_volume
     records: list[dict] = []
-    timing = {"stability": 0.0}
+    timing = {"stability": 0.0, "jacobians": 0}
     writer = None
     if settings.fields and out is not None:
         from dolfinx.io import VTXWriter
@@ -410,6 +449,7 @@ def trace(
         writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
 
     probe = InertiaProbe(pb) if settings.stability else None
+    probe_block = probe.matrix.duplicate() if probe is not None else None
     mirror_probe = (
         AntisymmetricProbe(pb, model.mirror_problem) if model.mirror_problem is not None else None
     )
@@ -418,8 +458,15 @@ def trace(
         tip, tilt = model.pillar()
         left, right = model.flank_strains()
         t_probe = time.perf_counter()
-        n_neg = probe.negative_pivots() if probe is not None else -1
-        n_anti = mirror_probe.negative_pivots() if mirror_probe is not None else -1
+        n_neg = n_anti = -1
+        if probe is not None:
+            # One assembly of K per state; each probe applies its own Dirichlet rows and border.
+            field_block = assemble_unconstrained(problem, probe_block)
+            n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
+            if n_neg is None:
+                n_neg = probe.negative_pivots(field_block)
+            if mirror_probe is not None:
+                n_anti = mirror_probe.negative_pivots(field_block)
         timing["stability"] += time.perf_counter() - t_probe
         records.append(
             {
@@ -429,6 +476,9 @@ def trace(
                 "pressure": point.pressure,
                 "arc_length": point.control,
                 "newton_iterations": point.iterations,
+                # Fresh Jacobians (= numerical LU factorisations) since the previous state,
+                # failed steps included: with Jacobian reuse the cost of a state.
+                "jacobians": problem.system.timings.jacobians - timing["jacobians"],
                 "step_wall_time": point.wall_time,
                 "pillar_tip_x": tip[0],
                 "pillar_tip_y": tip[1],
@@ -447,12 +497,21 @@ def trace(
             comm,
             f"  step {len(records):3d}: V - V0 = {point.volume - v0:9.4f} mm^3, "
             f"p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
-            f"tilt = {tilt:6.2f} deg, {point.iterations} its",
+            f"tilt = {tilt:6.2f} deg, {point.iterations} its, {records[-1]['jacobians']} LUs",
         )
+        timing["jacobians"] = problem.system.timings.jacobians
 
     observe(pb, _rest_point(pb))
+    switcher = None
+    if settings.branching.enabled and probe is not None:
+        switcher = BranchSwitcher(probe, settings.branching)
     follower = ArcLengthFollower(
-        pb, settings.length_scale, settings.path, on_point=observe, show_progress=show_progress
+        pb,
+        settings.length_scale,
+        settings.path,
+        on_point=observe,
+        show_progress=show_progress,
+        branching=switcher,
     )
     target = v0 + settings.volume_change
     t0 = time.perf_counter()
@@ -499,6 +558,7 @@ def trace(
             settings.p_atm,
         )
         probe.destroy()
+        probe_block.destroy()
     mirror = None
     if mirror_probe is not None:
         unstable_anti = (
@@ -533,6 +593,7 @@ def trace(
         "time_stability_s": timing["stability"],
         "status": path.status,
         "message": path.message,
+        "branch_events": path.events,
         "rest_volume": v0,
         "dofs": pb.num_dofs(),
         "cells": int(model.mesh_info["quality"]["n_cells"]),
@@ -542,6 +603,7 @@ def trace(
         "time_path_s": t_path,
         "time_total_s": time.perf_counter() - t_start,
         "newton_iterations": int(timings.iterations),
+        "jacobians": int(timings.jacobians),
         "time_residual_s": timings.residual,
         "time_jacobian_s": timings.jacobian,
         "time_linear_solve_s": timings.linear_solve,
@@ -621,6 +683,7 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "devices": devices,
         "status": result["status"],
         "message": result["message"],
+        "branch_events": result["branch_events"],
         "critical_points": (result["stability"] or {}).get("critical_points", []),
         "mirror_symmetry": result["mirror_symmetry"],
         "time_stability_s": result["time_stability_s"],
@@ -794,4 +857,8 @@ def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> 
         info(comm, result["message"])
     info(comm, "comparison with the paper (primary device: " + summary["primary_device"] + ")")
     info(comm, comparison_table(summary))
+    if settings.dynamics.enabled:  # the dynamic flux cycle against this quasi-static path
+        from workbench.dynamics import run_dynamic
+
+        run_dynamic(comm, settings, out, quasi_static=result, show_progress=progress)
     return 0 if result["status"] == "complete" else 1

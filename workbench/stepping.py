@@ -56,6 +56,7 @@ class PathPoint:
     wall_time: float
     requested: bool
     device: str
+    negative_pivots: int | None = None  # of the volume-controlled Jacobian, if counted
 
 
 @dataclass
