@@ -4,8 +4,11 @@ Runs ``mpirun -n RANKS workbench sweep studies/eccentricity_thickness.toml`` (on
 point) into ``benchmarks/results/sweep/`` (resumed if interrupted: delete the folder for a fresh
 timing), then writes ``benchmarks/results/sweep.json`` and prints the per-point table and how
 the time splits into meshing, form compilation + set-up, path following and the rest.
-Environment: ``WB_SWEEP_RANKS`` (default 2), ``WB_SWEEP_SET`` (extra ``--set`` overrides,
-separated by spaces, e.g. ``mesh.size=0.5``).
+Environment: ``WB_SWEEP_STUDY`` (a study file instead of the reference one, e.g.
+``studies/eccentricity_thickness_coarse.toml``), ``WB_SWEEP_RANKS`` (default 2),
+``WB_SWEEP_SET`` (extra ``--set`` overrides, separated by spaces, e.g. ``mesh.size=0.5``),
+``WB_SWEEP_TIMEOUT`` (seconds: stop the sweep then, SIGTERM; the table shows what finished and a
+later call resumes).
 """
 
 from __future__ import annotations
@@ -27,11 +30,14 @@ STUDY = ROOT / "studies" / "eccentricity_thickness.toml"
 def main() -> dict:
     import xarray as xr
 
+    study = Path(os.environ.get("WB_SWEEP_STUDY", STUDY)).resolve()
     ranks = int(os.environ.get("WB_SWEEP_RANKS", "2"))
     extra = os.environ.get("WB_SWEEP_SET", "").split()
-    out = RESULTS / "sweep"
+    out = RESULTS / f"sweep-{study.stem}"
     mpirun = Path(sys.executable).with_name("mpirun")
-    cmd = [str(mpirun), "-n", str(ranks), sys.executable, "-m", "workbench", "sweep", str(STUDY)]
+    cmd = [str(mpirun), "-n", str(ranks), sys.executable, "-m", "workbench", "sweep", str(study)]
+    if os.environ.get("WB_SWEEP_TIMEOUT"):
+        cmd = ["timeout", "-s", "TERM", os.environ["WB_SWEEP_TIMEOUT"], *cmd]
     cmd += ["--out", str(out), "--ranks-per-point", "1", "--no-progress"]
     for item in extra:
         cmd += ["--set", item]
@@ -93,8 +99,9 @@ def main() -> dict:
         f"set-up/compile {split['time_setup_s']:.1f} + path {split['time_path_s']:.1f} + "
         f"rest {split['rest_s']:.1f}"
     )
-    payload = {"machine": machine(), "ranks": ranks, "wall_time_s": wall, "split": split}
+    payload = {"machine": machine(), "study": str(study.relative_to(ROOT)), "ranks": ranks}
+    payload.update(wall_time_s=wall, split=split)
     payload["rows"] = rows
-    path = write_json("sweep", payload)
+    path = write_json(f"sweep-{study.stem}", payload)
     print(f"written {path}")
     return payload

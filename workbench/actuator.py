@@ -518,6 +518,14 @@ def trace(
     path = follower.trace(
         settings.first_volume_step,
         stop=lambda pt: pt.volume >= target,
+        # The inflation path never returns below the rest volume: if the trace does, it has
+        # turned back onto the loading branch (measured at mesh 0.5 after a narrow volume fold).
+        abort=lambda pt: (
+            f"the path returned below the rest volume (V - V0 = {pt.volume - v0:.3f} mm^3): it "
+            "turned back along the loading branch instead of following the inflation"
+            if pt.volume < v0 - 0.05 * settings.volume_change
+            else None
+        ),
         progress_total=settings.volume_change,
         progress_value=lambda pt: max(0.0, min(pt.volume - v0, settings.volume_change)),
     )

@@ -272,6 +272,7 @@ class ArcLengthFollower:
         path: PathResult | None = None,
         progress_total: float | None = None,
         progress_value: Callable[[PathPoint], float] | None = None,
+        abort: Callable[[PathPoint], str | None] | None = None,
     ) -> PathResult:
         """Follow the path from the current equilibrium until ``stop(point)`` is True.
 
@@ -279,6 +280,8 @@ class ArcLengthFollower:
             first_volume_step: Volume increment (mm^3, signed) of a first volume-controlled step
                 that fixes the initial direction and the pressure scale.
             stop: Ends the trace (status ``complete``) when it returns True for a new point.
+            abort: Ends the trace (status ``stopped``, with the returned message) when it returns
+                a message for a new point.
             path: Append to this path.
             progress_total: Size of the progress bar.
             progress_value: Position of a point on the progress bar.
@@ -321,6 +324,11 @@ class ArcLengthFollower:
         for _ in range(s.max_steps):
             if stop(point):
                 path.status = "complete"
+                break
+            message = abort(point) if abort is not None else None
+            if message:
+                path.status, path.message = "stopped", message
+                info(self.comm, message)
                 break
             t0 = time.perf_counter()
             ok, result = self.solve_step(x_prev, tangent, step, arc, (states, lengths))
