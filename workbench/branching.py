@@ -260,17 +260,30 @@ class BranchSwitcher:
         phi = phi / np.sqrt(dot(phi, phi))
         # Amplitudes tried in turn (x amplitude x crossing step): a near-singular Jacobian at
         # the bifurcation makes Newton's basin small, so shorter steps first, then longer.
-        ok, attempts = False, 0
+        # A converged switching step must have moved more along the mode than along the
+        # fundamental tangent; otherwise the hyperplane cut the (curved) fundamental branch
+        # behind x_c and Newton landed there.
+        t_unit = t_u / np.sqrt(dot(t_u, t_u))
+        n = follower.n
+        ok, attempts, landed_back = False, 0, 0
         for factor in AMPLITUDE_FACTORS:
             amplitude = self.settings.amplitude * step * factor
             attempts += 1
             ok, _ = follower.solve_step(x_hi, (phi, 0.0), amplitude, arc + hi)
             if ok:
+                d = pb.get_state()[:n] - x_hi[:n]
+                if abs(dot(d, t_unit)) > abs(dot(d, phi)):
+                    ok, landed_back = False, landed_back + 1
+                    pb.set_state(x_hi)
+                    continue
                 break
         if not ok:
             pb.set_state(x_hi)
             event["switched"] = False
-            event["reason"] = "Newton failed on the switching step at every amplitude tried"
+            event["reason"] = (
+                f"no switching step reached the new branch ({attempts} amplitudes tried, "
+                f"{landed_back} landed back on the fundamental branch)"
+            )
             return states, event
         self.switches += 1
         x_b = pb.get_state()
