@@ -76,6 +76,10 @@ class InertiaProbe:
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
             self._add_border(A)
+        return self._factor_and_count(A)
+
+    def _factor_and_count(self, A: PETSc.Mat) -> int:
+        """LDL^T of the assembled symmetric ``A`` (MUMPS); its count of negative pivots."""
         A.assemble()
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.ksp.setOperators(A)
@@ -126,13 +130,9 @@ class AntisymmetricProbe(InertiaProbe):
         mirror.control = FrozenPressure(target=float(src.pressure.value))
         A = self.matrix
         A.zeroEntries()
-        mirror._cache_key = None
+        mirror.invalidate()
         mirror._evaluate_jacobian(A)
-        A.assemble()
-        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-        self.ksp.setOperators(A)
-        self.ksp.setUp()
-        return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+        return self._factor_and_count(A)
 
     def _add_border(self, A: PETSc.Mat) -> None:
         system = self.problem.system
