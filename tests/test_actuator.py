@@ -15,6 +15,7 @@ from workbench.cavity import PressureControl
 from workbench.commands.run import load_scene
 
 SMALL = [
+    "loading.method=path",
     "geometry.s=0.0",
     "geometry.t=0.4",
     "geometry.chamber_clearance=0.5",
@@ -94,7 +95,7 @@ def test_pressure_control_reproduces_the_traced_stable_branch():
     # Pressure-controlled solves at pressures of the traced path (before its maximum) land on
     # the traced volumes to solver tolerance: the arc-length path is the equilibrium path.
     settings = ActuatorSettings.from_scene(
-        load_scene("studies/scenes/eccentric_dome.toml", [*SMALL[:4], "loading.volume_change=8"])
+        load_scene("studies/scenes/eccentric_dome.toml", [*SMALL[:5], "loading.volume_change=8"])
     )
     settings.frames = False
     settings.stability = False
@@ -147,3 +148,63 @@ def test_branch_switching_follows_the_tilting_mode_of_the_concentric_dome(small_
     # above the bifurcation.
     st_fundamental = fundamental["snap_through_pressure_mbar"]
     assert st_fundamental is None or st_fundamental > 1.2 * summary["snap_through_pressure_mbar"]
+
+
+# The device method: the volume-controlled cycle stepped under volume control, snaps relaxed.
+DEVICE = [
+    *[o for o in SMALL if o != "loading.method=path"],
+    "loading.method=device",
+    "loading.devices=['volume']",
+    "stability.mirror=false",
+    "outputs.frames=false",
+]
+
+
+@pytest.fixture(scope="module")
+def device_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dome_device")
+    scene = load_scene("studies/scenes/eccentric_dome.toml", DEVICE)
+    code = run_scene(scene, out, MPI.COMM_WORLD, progress=False)
+    import xarray as xr
+
+    summary = json.loads((out / "summary.json").read_text())
+    return code, summary, xr.load_dataset(out / "results.nc", engine="h5netcdf")
+
+
+def test_volume_control_cycle_returns_to_rest_through_stable_states(device_run):
+    # Measured (1 rank, 7.9k dofs, 41 s): the axisymmetric branch folds at V - V0 = 11.32 mm^3
+    # (p = 129.6 mbar); the snap there lands on a slightly tilted branch (119.9 mbar), which
+    # the cycle follows to 29 mm^3 and back; unloading rejoins the axisymmetric branch without
+    # a snap, so H ~ 0 (an earlier variant, which kicked along the critical mode of a state
+    # past the fold, landed on a more tilted branch and gave H = 3.7 %: see the README).
+    code, summary, ds = device_run
+    assert code == 0 and summary["status"] == "complete"
+    q = summary["devices"]["volume"]
+    assert len(q["jumps"]) >= 1
+    first = q["jumps"][0]
+    assert first["phase"] == "loading"
+    # Volume control: a snap keeps V (to the located limit point) and drops the pressure.
+    assert first["to_volume"] == pytest.approx(first["from_volume"], abs=1e-2)
+    assert first["to_pressure"] < first["from_pressure"]
+    # Every state of the cycle is stable under volume control, the landings included.
+    pos = np.concatenate(
+        [ds["volume_loading_position"].values, ds["volume_unloading_position"].values]
+    ).astype(int)
+    assert np.all(ds["unstable_modes_volume"].values[pos] <= 0)
+    # The cycle comes back to the rest state (the same V, p = 0 to solver tolerance).
+    assert ds["volume_unloading_volume"].values[-1] == pytest.approx(
+        ds["volume_loading_volume"].values[0], rel=1e-10
+    )
+    assert abs(ds["volume_unloading_pressure"].values[-1]) < 1e-9
+
+
+def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
+    # Energy balance of a conservative structure under a device: along an equilibrium branch
+    # dU = p dV, so the loop W_in - W_out equals the energy the snaps release,
+    # sum (U_before - U_after) at fixed V. Tolerance 1e-3 W_in (the trapezoidal rule on the
+    # branches); it fails if a recorded state is not an equilibrium or a jump is unrecorded.
+    _, summary, _ = device_run
+    q = summary["devices"]["volume"]
+    released = sum(e["energy_released_mJ"] for e in summary["snap_events"] if e["landed"])
+    loop = q["W_in_mJ"] - q["W_out_mJ"]
+    assert abs(loop - released) < 1e-3 * q["W_in_mJ"]

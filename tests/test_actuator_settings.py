@@ -30,11 +30,24 @@ def test_reference_scene_resolves():
         ("branching.amplitude=-1.0", "branching.amplitude"),
         ("branching.bisections=50", "branching.bisections"),
         ("stability.inertia=false", "branching.enabled = true needs stability.inertia"),
+        ("loading.method='arc'", "loading.method"),
+        ("cycle.steps=0", "cycle.steps"),
+        ("cycle.min_step=0.9", "cycle.min_step"),
+        ("snap.max_move=-1.0", "snap.max_move"),
+        ("snap.momentum=1.0", "snap.momentum"),
+        ("snap.speed=1.0", "snap.speed"),
     ],
 )
 def test_bad_values_are_named(override, message):
     with pytest.raises(SettingsError, match=message.replace(".", r"\.")):
         ActuatorSettings.from_scene(load_scene(SCENE, [override]))
+
+
+def test_device_method_needs_the_inertia_count():
+    with pytest.raises(SettingsError, match="loading.method = 'device' needs stability.inertia"):
+        ActuatorSettings.from_scene(
+            load_scene(SCENE, ["loading.method='device'", "stability.inertia=false"])
+        )
 
 
 def test_unknown_keys_are_named():

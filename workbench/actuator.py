@@ -39,11 +39,13 @@ from workbench.arclength import ArcLengthFollower, ArcLengthSettings
 from workbench.branching import BranchSettings, BranchSwitcher
 from workbench.cavity import P_ATM, VolumeControl
 from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.device_cycle import CycleSettings, DeviceCycleRunner, empty_cycle, make_control
 from workbench.dynamics import DynamicSettings
 from workbench.hysteresis import along_path, device_cycle, loop_area
-from workbench.log import info
+from workbench.log import info, progress
 from workbench.materials import NeoHookean
 from workbench.problem import CavityProblem, Formulation
+from workbench.relaxation import RelaxationTerm
 from workbench.stability import (
     AntisymmetricProbe,
     InertiaProbe,
@@ -65,6 +67,8 @@ SCENE_TABLES = [
     "stability",
     "dynamics",
     "branching",
+    "cycle",
+    "snap",
 ]
 
 # The paper's numbers (Li et al.; see shared/REFERENCE.md), for the printed comparison.
@@ -92,8 +96,12 @@ class ActuatorSettings:
         material: Neo-Hookean solid (``[material]``).
         tip_stiffness: Stiffness factor of the tip disc (glued pillar), 1 = same silicone.
         volume_change: Inflate until V - V0 reaches this (mm^3).
-        first_volume_step: First (volume-controlled) step (mm^3).
+        method: ``"device"``: each device's cycle stepped under that device, its snaps
+            relaxed in pseudo-time (:mod:`workbench.device_cycle`); ``"path"``: the whole
+            equilibrium path traced by arc length, the devices' cycles derived from it.
+        first_volume_step: First (volume-controlled) step of the path method (mm^3).
         devices: Devices whose loading/unloading is derived.
+        cycle: Stepping and snap relaxation of the device method (``[cycle]``, ``[snap]``).
         dead_volume: Gas device: syringe + tubing volume (mm^3).
         p_atm: Atmospheric pressure (MPa).
         path: Arc-length step control.
@@ -120,6 +128,7 @@ class ActuatorSettings:
     material: NeoHookean = field(default_factory=NeoHookean)
     tip_stiffness: float = 100.0
     volume_change: float = 150.0
+    method: str = "path"
     first_volume_step: float = 0.5
     devices: tuple[str, ...] = ("pressure", "volume", "gas")
     dead_volume: float = 400.0
@@ -137,6 +146,7 @@ class ActuatorSettings:
     mirror_check: bool = True
     dynamics: DynamicSettings = field(default_factory=DynamicSettings)
     branching: BranchSettings = field(default_factory=BranchSettings)
+    cycle: CycleSettings = field(default_factory=CycleSettings)
 
     @classmethod
     def from_scene(cls, scene: dict) -> ActuatorSettings:
@@ -165,8 +175,9 @@ class ActuatorSettings:
         check_keys(
             "loading",
             loading,
-            ["volume_change", "first_volume_step", "devices", "dead_volume", "p_atm"],
+            ["volume_change", "method", "first_volume_step", "devices", "dead_volume", "p_atm"],
         )
+        method = check_choice("loading.method", loading.get("method", "path"), ("path", "device"))
         devices = tuple(loading.get("devices", ("pressure", "volume", "gas")))
         for d in devices:
             check_choice("loading.devices[]", d, ("pressure", "volume", "gas"))
@@ -200,6 +211,11 @@ class ActuatorSettings:
         check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
         stability = scene.get("stability", {})
         check_keys("stability", stability, ["inertia", "mirror"])
+        if method == "device" and not stability.get("inertia", True):
+            raise SettingsError(
+                "loading.method = 'device' needs stability.inertia = true (the inertia count "
+                "tells where a device loses its branch)"
+            )
         return cls(
             geometry=geometry,
             mesh=mesh,
@@ -223,6 +239,7 @@ class ActuatorSettings:
                 1e3,
                 low_open=True,
             ),
+            method=method,
             devices=devices,
             dead_volume=check_range(
                 "loading.dead_volume", loading.get("dead_volume", 400.0), 0.0, 1e7
@@ -257,6 +274,7 @@ class ActuatorSettings:
             branching=BranchSettings.from_dict(
                 scene.get("branching", {}), stability=bool(stability.get("inertia", True))
             ),
+            cycle=CycleSettings.from_dict(scene.get("cycle", {}), scene.get("snap", {})),
         )
 
 
@@ -266,9 +284,13 @@ class ActuatorModel:
     Args:
         comm: Communicator.
         settings: Resolved scene.
+        extra_residual: An extra residual term of the problem (the dynamics' inertia).
+        relaxation: Add the pseudo-time term of :mod:`workbench.relaxation` (device method).
     """
 
-    def __init__(self, comm: MPI.Comm, settings: ActuatorSettings, extra_residual=None):
+    def __init__(
+        self, comm: MPI.Comm, settings: ActuatorSettings, extra_residual=None, relaxation=False
+    ):
         from geometry import CLAMP, SHELL, SYMMETRY, TIP, TIP_TOP, WETTED, build_actuator_mesh
 
         self.comm = comm
@@ -304,7 +326,11 @@ class ActuatorModel:
                 extra_residual=extra,
             )
 
-        self.problem = cavity_problem(dirichlet, "actuator", extra_residual)
+        # The device method's snaps relax in pseudo-time: sigma M (u - u_k) (0 otherwise).
+        self.relaxation = RelaxationTerm() if relaxation else None
+        if self.relaxation is not None and extra_residual is not None:
+            raise ValueError("the relaxation term and another extra residual are exclusive")
+        self.problem = cavity_problem(dirichlet, "actuator", extra_residual or self.relaxation)
         # Same mesh and space with the antisymmetric mirror condition: the symmetry check.
         self.mirror_problem = None
         if half and settings.stability and settings.mirror_check:
@@ -430,12 +456,16 @@ class ActuatorModel:
         return out, np.concatenate([p[2] for p in parts])
 
 
+DEVICE_CODES = {"volume": 0, "pressure": 1, "gas": 2, "arclength": 3}
+
+
 def trace(
     comm: MPI.Comm, settings: ActuatorSettings, show_progress: bool = True, out: Path | None = None
 ) -> dict:
-    """Build the model, trace the path and derive every device's cycle. Same dict on all ranks."""
+    """Build the model, run every device's cycle (or trace the path). Same dict on all ranks."""
     t_start = time.perf_counter()
-    model = ActuatorModel(comm, settings)
+    device_method = settings.method == "device"
+    model = ActuatorModel(comm, settings, relaxation=device_method)
     pb = model.problem
     if settings.jacobian_reuse > 0.0 or settings.max_jacobians:
         pb.system.enable_jacobian_reuse(settings.jacobian_reuse, settings.max_jacobians)
@@ -453,18 +483,21 @@ def trace(
     mirror_probe = (
         AntisymmetricProbe(pb, model.mirror_problem) if model.mirror_problem is not None else None
     )
+    gas = (settings.dead_volume, settings.p_atm)
 
-    def observe(problem, point) -> None:
+    def observe(problem, point) -> tuple[int, int]:
+        """Record a state; returns its index and the negative pivots under its device."""
         tip, tilt = model.pillar()
         left, right = model.flank_strains()
         t_probe = time.perf_counter()
         n_neg = n_anti = -1
+        device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
         if probe is not None:
             # One assembly of K per state; each probe applies its own Dirichlet rows and border.
             field_block = assemble_unconstrained(problem, probe_block)
             n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
             if n_neg is None:
-                n_neg = probe.negative_pivots(field_block)
+                n_neg = probe.negative_pivots(field_block, device, gas)
             if mirror_probe is not None:
                 n_anti = mirror_probe.negative_pivots(field_block)
         timing["stability"] += time.perf_counter() - t_probe
@@ -472,12 +505,13 @@ def trace(
             {
                 "negative_pivots": n_neg,
                 "antisymmetric_negative_pivots": n_anti,
+                "device": DEVICE_CODES[point.device],
                 "cavity_volume": point.volume,
                 "pressure": point.pressure,
-                "arc_length": point.control,
+                "control": point.control,
                 "newton_iterations": point.iterations,
                 # Fresh Jacobians (= numerical LU factorisations) since the previous state,
-                # failed steps included: with Jacobian reuse the cost of a state.
+                # failed steps and snaps included: with Jacobian reuse the cost of a state.
                 "jacobians": problem.system.timings.jacobians - timing["jacobians"],
                 "step_wall_time": point.wall_time,
                 "pillar_tip_x": tip[0],
@@ -495,12 +529,189 @@ def trace(
             writer.write(float(len(records)))
         info(
             comm,
-            f"  step {len(records):3d}: V - V0 = {point.volume - v0:9.4f} mm^3, "
-            f"p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
+            f"  state {len(records):3d} ({point.device}): V - V0 = {point.volume - v0:9.4f} "
+            f"mm^3, p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
             f"tilt = {tilt:6.2f} deg, {point.iterations} its, {records[-1]['jacobians']} LUs",
         )
         timing["jacobians"] = problem.system.timings.jacobians
+        return len(records) - 1, n_neg
 
+    t0 = time.perf_counter()
+    if device_method:
+        outcome = _run_device_cycles(comm, settings, model, probe, observe, records, show_progress)
+    else:
+        outcome = _trace_path(comm, settings, model, probe, observe, records, show_progress)
+    t_path = time.perf_counter() - t0
+    if writer is not None:
+        writer.close()
+
+    arrays = {k: np.array([r[k] for r in records]) for k in records[0]}
+    # The arc length of the path method, the control variable of the device method.
+    arrays["arc_length" if not device_method else "control"] = arrays.pop("control")
+    if device_method:
+        stability = _device_stability(arrays, outcome, settings.devices)
+    else:
+        outcome["cycles"] = {
+            device: device_cycle(
+                arrays["cavity_volume"],
+                arrays["pressure"],
+                device,
+                dead_volume=settings.dead_volume,
+                p_atm=settings.p_atm,
+            )
+            for device in settings.devices
+        }
+        stability = None
+        if probe is not None:
+            stability = classify(
+                arrays["negative_pivots"],
+                arrays["cavity_volume"],
+                arrays["pressure"],
+                settings.dead_volume,
+                settings.p_atm,
+            )
+    if probe is not None:
+        probe.destroy()
+        probe_block.destroy()
+    mirror = None
+    if mirror_probe is not None:
+        mirror = _mirror_verdict(comm, arrays, v0)
+        mirror_probe.destroy()
+    timings = pb.system.timings
+    return {
+        "arrays": arrays,
+        "cycles": outcome["cycles"],
+        "stability": stability,
+        "mirror_symmetry": mirror,
+        "time_stability_s": timing["stability"],
+        "status": outcome["status"],
+        "message": outcome["message"],
+        "branch_events": [] if device_method else outcome["events"],
+        "snap_events": outcome["events"] if device_method else [],
+        "method": settings.method,
+        "rest_volume": v0,
+        "dofs": pb.num_dofs(),
+        "cells": int(model.mesh_info["quality"]["n_cells"]),
+        "mesh_info": model.mesh_info,
+        "time_mesh_s": model.time_mesh,
+        "time_setup_s": model.time_setup,
+        "time_path_s": t_path,
+        "time_total_s": time.perf_counter() - t_start,
+        "newton_iterations": int(timings.iterations),
+        "jacobians": int(timings.jacobians),
+        "time_residual_s": timings.residual,
+        "time_jacobian_s": timings.jacobian,
+        "time_linear_solve_s": timings.linear_solve,
+        "ranks": comm.size,
+        "model": model,
+    }
+
+
+def _run_device_cycles(comm, settings, model, probe, observe, records, show_progress) -> dict:
+    """Each device's cycle, stepped under that device (:mod:`workbench.device_cycle`).
+
+    Volume control runs first (always: it fixes the others' ends): its inflation ends at
+    V - V0 = ``volume_change``; pressure and gas control load until the volume reaches that
+    too (a snap may carry it past), at most to 1.5 x the largest pressure of the volume cycle.
+    """
+    pb = model.problem
+    runner = DeviceCycleRunner(
+        pb,
+        model.relaxation,
+        probe,
+        observe,
+        records,
+        settings.cycle,
+        settings.dead_volume,
+        settings.p_atm,
+    )
+    order = ["volume", *[d for d in settings.devices if d != "volume"]]
+    cycles, messages = {}, []
+    end_volume = model.rest_volume + settings.volume_change
+    runner.runaway_volume = model.rest_volume + 3.0 * settings.volume_change
+    pressure_cap = None
+    bar = progress(comm, len(order), "device cycles", show_progress)
+    for device in order:
+        stop_volume = None
+        if device == "volume":
+            end = end_volume
+        elif pressure_cap is None:
+            message = f"{device}: not run (the volume-controlled cycle did not complete)"
+            cycles[device] = empty_cycle(device, message)
+            messages.append(message)
+            continue
+        else:
+            # Load until the volume reaches the inflation's end (a snap may carry it past),
+            # at most to 1.5 x the largest pressure of the volume-controlled cycle.
+            stop_volume = end_volume
+            end = make_control(device, 0.0, settings.dead_volume, settings.p_atm).value_at(
+                end_volume, pressure_cap
+            )
+        info(comm, f"{device} control: load to {end:.6g}, then unload to rest")
+        cycle = runner.run(device, end, stop_volume)
+        bar.update(1)
+        if device == "volume" and cycle.complete:
+            pressure_cap = 1.5 * float(np.max(cycle.loading_pressure))
+        if device in settings.devices:
+            cycles[device] = cycle
+        if not cycle.complete:
+            messages.append(cycle.message)
+    bar.close()
+    complete = all(c.complete for c in cycles.values()) and not messages
+    return {
+        "cycles": cycles,
+        "status": "complete" if complete else "stopped",
+        "message": "; ".join(m for m in messages if m),
+        "events": runner.events,
+        "offsets": runner.offset,
+    }
+
+
+def _device_stability(arrays: dict, outcome: dict, devices) -> dict:
+    """Unstable modes of each state under its own device (-1 for other devices' states)."""
+    unstable = {}
+    for device in devices:
+        own = arrays["device"] == DEVICE_CODES[device]
+        counts = np.where(own, arrays["negative_pivots"] - outcome["offsets"][device], -1)
+        unstable[device] = counts
+    events = [
+        {k: e[k] for k in ("device", "phase", "type", "control", "volume", "pressure")}
+        for e in outcome["events"]
+    ]
+    return {"unstable": unstable, "critical_points": events}
+
+
+def _mirror_verdict(comm, arrays: dict, v0: float) -> dict:
+    """Whether an antisymmetric mode became unstable at any state (the half model's check)."""
+    unstable_anti = (
+        arrays["antisymmetric_negative_pivots"] - arrays["antisymmetric_negative_pivots"][0]
+    )
+    arrays["unstable_antisymmetric_modes"] = unstable_anti
+    broken = np.nonzero(unstable_anti > 0)[0]
+    mirror = {"holds": len(broken) == 0}
+    if len(broken):
+        i = int(broken[0])
+        mirror.update(
+            first_state=i,
+            volume=float(arrays["cavity_volume"][i]),
+            pressure=float(arrays["pressure"][i]),
+            message=(
+                f"mirror symmetry: an antisymmetric mode is unstable from state {i} on "
+                f"(V - V0 = {arrays['cavity_volume'][i] - v0:.3f} mm^3, "
+                f"p = {arrays['pressure'][i] / MBAR:.3f} mbar); the half model cannot follow "
+                "it: run the full model (model.variant = 'full') beyond this point"
+            ),
+        )
+        info(comm, mirror["message"])
+    else:
+        info(comm, "mirror symmetry: no antisymmetric mode became unstable at any state")
+    return mirror
+
+
+def _trace_path(comm, settings, model, probe, observe, records, show_progress) -> dict:
+    """The path method: the equilibrium path by arc length (:mod:`workbench.arclength`)."""
+    pb = model.problem
+    v0 = model.rest_volume
     observe(pb, _rest_point(pb))
     switcher = None
     if settings.branching.enabled and probe is not None:
@@ -514,7 +725,6 @@ def trace(
         branching=switcher,
     )
     target = v0 + settings.volume_change
-    t0 = time.perf_counter()
     path = follower.trace(
         settings.first_volume_step,
         stop=lambda pt: pt.volume >= target,
@@ -541,84 +751,9 @@ def trace(
             point = _rest_point(pb)
             point.iterations, point.wall_time = result.iterations, time.perf_counter() - t1
             point.control = path.points[-1].control
+            point.device = "arclength"
             observe(pb, point)
-    t_path = time.perf_counter() - t0
-    if writer is not None:
-        writer.close()
-
-    arrays = {k: np.array([r[k] for r in records]) for k in records[0]}
-    cycles = {}
-    for device in settings.devices:
-        cycles[device] = device_cycle(
-            arrays["cavity_volume"],
-            arrays["pressure"],
-            device,
-            dead_volume=settings.dead_volume,
-            p_atm=settings.p_atm,
-        )
-    stability = None
-    if probe is not None:
-        stability = classify(
-            arrays["negative_pivots"],
-            arrays["cavity_volume"],
-            arrays["pressure"],
-            settings.dead_volume,
-            settings.p_atm,
-        )
-        probe.destroy()
-        probe_block.destroy()
-    mirror = None
-    if mirror_probe is not None:
-        unstable_anti = (
-            arrays["antisymmetric_negative_pivots"] - arrays["antisymmetric_negative_pivots"][0]
-        )
-        arrays["unstable_antisymmetric_modes"] = unstable_anti
-        broken = np.nonzero(unstable_anti > 0)[0]
-        mirror = {"holds": len(broken) == 0}
-        if len(broken):
-            i = int(broken[0])
-            mirror.update(
-                first_state=i,
-                volume=float(arrays["cavity_volume"][i]),
-                pressure=float(arrays["pressure"][i]),
-                message=(
-                    f"mirror symmetry: an antisymmetric mode is unstable from state {i} on "
-                    f"(V - V0 = {arrays['cavity_volume'][i] - v0:.3f} mm^3, "
-                    f"p = {arrays['pressure'][i] / MBAR:.3f} mbar); the half model cannot follow "
-                    "it: run the full model (model.variant = 'full') beyond this point"
-                ),
-            )
-            info(comm, mirror["message"])
-        else:
-            info(comm, "mirror symmetry: no antisymmetric mode became unstable along the path")
-        mirror_probe.destroy()
-    timings = pb.system.timings
-    result = {
-        "arrays": arrays,
-        "cycles": cycles,
-        "stability": stability,
-        "mirror_symmetry": mirror,
-        "time_stability_s": timing["stability"],
-        "status": path.status,
-        "message": path.message,
-        "branch_events": path.events,
-        "rest_volume": v0,
-        "dofs": pb.num_dofs(),
-        "cells": int(model.mesh_info["quality"]["n_cells"]),
-        "mesh_info": model.mesh_info,
-        "time_mesh_s": model.time_mesh,
-        "time_setup_s": model.time_setup,
-        "time_path_s": t_path,
-        "time_total_s": time.perf_counter() - t_start,
-        "newton_iterations": int(timings.iterations),
-        "jacobians": int(timings.jacobians),
-        "time_residual_s": timings.residual,
-        "time_jacobian_s": timings.jacobian,
-        "time_linear_solve_s": timings.linear_solve,
-        "ranks": comm.size,
-        "model": model,
-    }
-    return result
+    return {"status": path.status, "message": path.message, "events": path.events}
 
 
 def _rest_point(pb):
@@ -643,10 +778,12 @@ def device_qois(result: dict, device: str) -> dict:
         "W_in_mJ": cycle.work_in,
         "W_out_mJ": cycle.work_out,
         "swept_area_mm2": abs(loop_area(x, z)),
-        "tip_extent_x_mm": float(np.ptp(a["pillar_tip_x"])),
-        "tip_extent_y_mm": float(np.ptp(a["pillar_tip_z"])),
+        # Extents of the device's own cycle (its states and landings, not other devices').
+        "tip_extent_x_mm": float(np.ptp(x)) if len(x) else 0.0,
+        "tip_extent_y_mm": float(np.ptp(z)) if len(z) else 0.0,
         "jumps": [asdict(j) for j in cycle.jumps],
         "complete": cycle.complete,
+        "message": cycle.message,
     }
 
 
@@ -691,7 +828,9 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "devices": devices,
         "status": result["status"],
         "message": result["message"],
+        "method": result["method"],
         "branch_events": result["branch_events"],
+        "snap_events": result["snap_events"],
         "critical_points": (result["stability"] or {}).get("critical_points", []),
         "mirror_symmetry": result["mirror_symmetry"],
         "time_stability_s": result["time_stability_s"],

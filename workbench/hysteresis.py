@@ -59,15 +59,29 @@ class DeviceCycle:
     work_in: float = 0.0
     work_out: float = 0.0
     complete: bool = True
+    message: str = ""
 
     @property
     def hysteresis_ratio(self) -> float:
         return (self.work_in - self.work_out) / self.work_in if self.work_in > 0 else 0.0
 
     def main_jump(self, phase: str) -> Jump | None:
-        """The jump of a phase with the largest volume change (the snap, not a bump)."""
+        """The jump of a phase that changes the state most (the snap, not a bump).
+
+        Pressure and gas control: the largest volume change; volume control (every jump keeps
+        V): the largest pressure change.
+        """
         jumps = [j for j in self.jumps if j.phase == phase]
-        return max(jumps, key=lambda j: abs(j.volume_change)) if jumps else None
+        if not jumps:
+            return None
+        if self.device == "volume":
+            return max(
+                jumps,
+                key=lambda j: (
+                    0.0 if j.to_pressure is None else abs(j.to_pressure - j.from_pressure)
+                ),
+            )
+        return max(jumps, key=lambda j: abs(j.volume_change))
 
     @property
     def snap_through_pressure(self) -> float | None:
@@ -102,7 +116,8 @@ def control_variable(device: str, volume, pressure, dead_volume: float = 0.0, p_
     return (pressure + p_atm) * (volume + dead_volume)
 
 
-def _jump_work(device, v1, p1, v2, p2, m, dead_volume, p_atm) -> float:
+def jump_work(device, v1, p1, v2, p2, m, dead_volume, p_atm) -> float:
+    """The device's work (integral of p dV) across a jump from (v1, p1) to (v2, p2) (mJ)."""
     if device == "pressure":
         return p1 * (v2 - v1)
     if device == "volume":
@@ -140,7 +155,7 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
         jumps.append(
             Jump(phase, float(c_star), volume[i], pressure[i], float(v_to), float(p_to), i, j + t)
         )
-        work += _jump_work(device, volume[i], pressure[i], v_to, p_to, c_star, dead_volume, p_atm)
+        work += jump_work(device, volume[i], pressure[i], v_to, p_to, c_star, dead_volume, p_atm)
         vs.append(v_to)
         ps.append(p_to)
         pos.append(j + t)

@@ -56,26 +56,38 @@ class InertiaProbe:
         self.ksp = ksp
         self.matrix = problem.system.A.duplicate()
         self.matrix.setLGMap(*problem.system.A.getLGMap())
+        self._block = None  # K without Dirichlet rows, when no caller provides it
 
-    def negative_pivots(self, field_block: PETSc.Mat | None = None) -> int:
-        """n_neg of the volume-controlled Jacobian at the current state (collective).
+    def negative_pivots(
+        self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
+    ) -> int:
+        """n_neg of the device's symmetric bordered Jacobian at the current state (collective).
 
         Args:
             field_block: K - p V'' at the current state without Dirichlet conditions (from
                 :func:`assemble_unconstrained`); assembled here if not given.
+            device: ``"volume"``: [[K, -b], [-b^T, 0]]; ``"pressure"``: [[K, 0], [0, 1]];
+                ``"gas"``: [[K, -b], [-b^T, -1/(k c)]], whose Schur complement is the gas
+                device's stiffness K + k c b b^T (c = p_abs / (V + V_dead), k the symmetry
+                factor). Subtract the count at rest to get the unstable modes of the device.
+            gas: ``(dead_volume, p_atm)`` for ``device = "gas"``.
         """
         A = self.matrix
-        if field_block is None:
+        if field_block is None and device == "volume":
             pb = self.problem
-            device = pb.control
+            control = pb.control
             pb.control = VolumeControl(target=pb.cavity_volume())
             A.zeroEntries()
             pb._evaluate_jacobian(A)
-            pb.control = device
+            pb.control = control
         else:
+            if field_block is None:
+                if self._block is None:
+                    self._block = self.problem.system.A.duplicate()
+                field_block = assemble_unconstrained(self.problem, self._block)
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
-            self._add_border(A)
+            self._add_border(A, device, gas)
         return self._factor_and_count(A)
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
@@ -86,16 +98,28 @@ class InertiaProbe:
         self.ksp.setUp()
         return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
 
-    def _add_border(self, A: PETSc.Mat) -> None:
-        """Volume control's border: column -V', row -V'^T (g = -(V - V_t) / k, g_V k = -1)."""
+    def _add_border(self, A: PETSc.Mat, device: str = "volume", gas=None) -> None:
+        """The device's border (volume: column -V', row -V'^T, g = -(V - V_t)/k, g_V k = -1)."""
         pb = self.problem
+        system = pb.system
+        if device == "pressure":  # p fixed: the field block alone, a unit corner
+            row = np.zeros(system.n_global) if system.owns_multiplier else None
+            system.add_border(A, np.zeros(system.n_owned), row, 1.0)
+            return
         _, d_volume, _ = pb._pieces()
-        full = pb.system.gather_to_owner(d_volume)
-        pb.system.add_border(A, -d_volume, None if full is None else -full, 0.0)
+        full = system.gather_to_owner(d_volume)
+        corner = 0.0
+        if device == "gas":
+            dead_volume, p_atm = gas
+            c = (pb.cavity_pressure() + p_atm) / (pb.cavity_volume() + dead_volume)
+            corner = -1.0 / (pb.symmetry_factor * c)
+        system.add_border(A, -d_volume, None if full is None else -full, corner)
 
     def destroy(self) -> None:
         self.ksp.destroy()
         self.matrix.destroy()
+        if self._block is not None:
+            self._block.destroy()
 
 
 class FrozenPressure(PressureControl):
@@ -120,9 +144,9 @@ class AntisymmetricProbe(InertiaProbe):
         super().__init__(mirror_problem)
         self.source = problem
 
-    def negative_pivots(self, field_block: PETSc.Mat | None = None) -> int:
+    def negative_pivots(self, field_block: PETSc.Mat | None = None, device=None, gas=None) -> int:
         if field_block is not None:  # the same K, other Dirichlet rows (same space and state)
-            return super().negative_pivots(field_block)
+            return super().negative_pivots(field_block, "antisymmetric")
         mirror, src = self.problem, self.source
         mirror.state.x.array[:] = src.state.x.array
         mirror.state.x.scatter_forward()
@@ -134,10 +158,8 @@ class AntisymmetricProbe(InertiaProbe):
         mirror._evaluate_jacobian(A)
         return self._factor_and_count(A)
 
-    def _add_border(self, A: PETSc.Mat) -> None:
-        system = self.problem.system
-        row = np.zeros(system.n_global) if system.owns_multiplier else None
-        system.add_border(A, np.zeros(system.n_owned), row, 1.0)
+    def _add_border(self, A: PETSc.Mat, device=None, gas=None) -> None:
+        super()._add_border(A, "pressure")  # the pressure frozen and decoupled
 
 
 def assemble_unconstrained(problem, matrix: PETSc.Mat) -> PETSc.Mat:

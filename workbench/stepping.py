@@ -35,6 +35,13 @@ class StepSettings:
         cut: Step multiplier after a failed step.
         easy_iterations: A step that converged in at most this many iterations is easy.
         extrapolation_order: 0 (previous state), 1 (secant) or 2 (quadratic) predictor.
+        jump_guard: If set, a converged step whose Newton correction moved the displacement
+            by more than this x the predictor's own move and more than ``jump_floor`` (max
+            norm) is treated as failed: Newton jumped to another branch instead of following
+            this one (past a limit point of the device, for example).
+        jump_floor: Smallest correction (mm) the guard rejects.
+        bridge_gas: At a gas-control limit point, carry the cavity to the far equilibrium with
+            the same gas amount through volume-controlled states (else stop there).
     """
 
     max_step: float | None = None
@@ -43,6 +50,9 @@ class StepSettings:
     cut: float = 0.5
     easy_iterations: int = 4
     extrapolation_order: int = 2
+    jump_guard: float | None = None
+    jump_floor: float = 0.05
+    bridge_gas: bool = True
 
 
 @dataclass
@@ -138,6 +148,7 @@ class PathFollower:
         targets: list[float] | np.ndarray,
         path: PathResult | None = None,
         stop_when: Callable[[], bool] | None = None,
+        first_step: float | None = None,
     ) -> PathResult:
         """Step the device's control parameter through ``targets`` (from the current state).
 
@@ -148,6 +159,7 @@ class PathFollower:
             path: Append to this path (a new one by default).
             stop_when: Checked after every converged step; True ends the path with status
                 ``"stopped_by_condition"``.
+            first_step: Size of the first step (default: the largest, or the first spacing).
         """
         pb, s = self.problem, self.settings
         control = pb.control
@@ -158,6 +170,8 @@ class PathFollower:
         max_step = s.max_step or float(np.max(spacing))
         min_step = s.min_step or 1e-3 * max_step
         step = min(max_step, float(spacing[0]) if len(spacing) else max_step)
+        if first_step is not None:
+            step = min(step, first_step)
         history = [(c, pb.get_state())]
         bar = progress(self.comm, len(targets), f"{control.name} control", self.show_progress)
         for target in targets:
@@ -168,6 +182,24 @@ class PathFollower:
                     dc = target - c
                 guess = _extrapolate(history, c + dc, s.extrapolation_order)
                 ok, result, wall = self._solve_at(control, c + dc, guess)
+                if ok and s.jump_guard is not None and len(history) >= 2:
+                    predicted = pb.max_displacement_change(guess, history[-1][1])
+                    corrected = pb.max_displacement_change(pb.get_state(), guess)
+                    # The pressure too (the cavity's multiplier): a jump between two stable
+                    # branches near a bifurcation moves the shell little but p a lot.
+                    p_prev = pb.system.multiplier_from_array(history[-1][1])
+                    p_guess = pb.system.multiplier_from_array(guess)
+                    dp_corrected = abs(pb.cavity_pressure() - p_guess)
+                    dp_floor = 0.02 * max(abs(p_guess), abs(p_prev))
+                    if corrected > max(s.jump_guard * predicted, s.jump_floor) or (
+                        dp_corrected > max(s.jump_guard * abs(p_guess - p_prev), dp_floor)
+                    ):
+                        ok = False
+                        result.reason = (
+                            f"jumped: Newton moved the state {corrected:.3g} mm and p by "
+                            f"{dp_corrected:.3g} MPa from the prediction (predictor: "
+                            f"{predicted:.3g} mm, {abs(p_guess - p_prev):.3g} MPa)"
+                        )
                 if ok:
                     c += dc
                     history = [*history[-2:], (c, pb.get_state())]
@@ -189,7 +221,7 @@ class PathFollower:
                 )
                 if step >= min_step:
                     continue
-                if isinstance(control, GasControl):
+                if isinstance(control, GasControl) and s.bridge_gas:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
                     history = [(c, pb.get_state())]

@@ -1,0 +1,442 @@
+r"""Quasi-static loading cycles under a device, with the snaps the device makes.
+
+For one device (volume, pressure or gas control) the cavity is inflated by stepping the
+device's control variable c (V, p or the gas amount m) from rest to the end of the inflation,
+then deflated back to rest (:class:`workbench.stepping.PathFollower`: polynomial predictor,
+step control, a guard against Newton jumping to another branch). After every state the inertia
+count (:mod:`workbench.stability`) says whether the state is stable under that device. Where
+it is not (a bifurcation: the branch lost a mode) or where the device finds no nearby
+equilibrium any more (a limit point of c: the step fails down to the minimum step), the device
+cannot follow the branch and the shell snaps. The snap is resolved at the device's setting by
+the pseudo-time relaxation of :mod:`workbench.relaxation`, the landing state is recorded, and
+the cycle goes on from there. This is what the paper's dynamic implicit run does (its flux is
+a volume control), without resolving the vibration: the states between snaps are equilibria
+to solver tolerance and the snaps are located to ``min_step`` of the control.
+
+Work along the device's cycle: W = \int p dV by the trapezoidal rule between states, across a
+jump along the device's own law (volume: 0, pressure: p dV at constant p, gas: the isothermal
+expansion m ln((V2 + V_d)/(V1 + V_d)) - p_atm (V2 - V1)); H = (W_in - W_out) / W_in.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+
+from workbench import MBAR
+from workbench.branching import critical_mode
+from workbench.cavity import GasControl, PressureControl, VolumeControl
+from workbench.config import check_keys, check_range
+from workbench.hysteresis import DeviceCycle, Jump, jump_work
+from workbench.log import info
+from workbench.relaxation import RelaxationSettings, device_energy, relax
+from workbench.stepping import PathFollower, PathPoint, StepSettings
+
+UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
+
+
+@dataclass
+class CycleSettings:
+    """Device stepping (``[cycle]``) and snap relaxation (``[snap]``).
+
+    Attributes:
+        steps: Control steps per leg: the largest step is the leg's range / steps.
+        min_step: Smallest step, x the largest: a limit point is located to this.
+        bisections: Halvings of the step after which a state was unstable (locates a
+            bifurcation in the control variable).
+        max_snaps: Snaps per leg before the leg is declared lost.
+        relaxation: The pseudo-time relaxation of a snap.
+    """
+
+    steps: int = 24
+    min_step: float = 1e-3
+    bisections: int = 4
+    max_snaps: int = 6
+    relaxation: RelaxationSettings = field(default_factory=RelaxationSettings)
+
+    @classmethod
+    def from_dict(cls, cycle: dict, snap: dict) -> CycleSettings:
+        check_keys("cycle", cycle, ["steps", "min_step", "bisections", "max_snaps"])
+        return cls(
+            steps=int(check_range("cycle.steps", cycle.get("steps", 24), 1, 10000)),
+            min_step=check_range(
+                "cycle.min_step", cycle.get("min_step", 1e-3), 0.0, 0.5, low_open=True
+            ),
+            bisections=int(check_range("cycle.bisections", cycle.get("bisections", 4), 0, 30)),
+            max_snaps=int(check_range("cycle.max_snaps", cycle.get("max_snaps", 6), 0, 1000)),
+            relaxation=RelaxationSettings.from_dict(snap),
+        )
+
+
+def make_control(device: str, value: float, dead_volume: float, p_atm: float):
+    """The device object with its control variable at ``value``."""
+    if device == "volume":
+        return VolumeControl(target=value)
+    if device == "pressure":
+        return PressureControl(target=value)
+    return GasControl(target=value, dead_volume=dead_volume, p_atm=p_atm)
+
+
+def work_along(device, volume, pressure, positions, jump_pairs, dead_volume, p_atm) -> float:
+    r"""\int p dV over the states at ``positions`` in order; jumps along the device's law."""
+    work = 0.0
+    for a, b in zip(positions[:-1], positions[1:], strict=True):
+        a, b = int(a), int(b)
+        if (a, b) in jump_pairs and device == "gas":
+            m = (pressure[a] + p_atm) * (volume[a] + dead_volume)
+            work += jump_work(
+                device, volume[a], pressure[a], volume[b], pressure[b], m, dead_volume, p_atm
+            )
+        else:
+            work += 0.5 * (pressure[a] + pressure[b]) * (volume[b] - volume[a])
+    return float(work)
+
+
+class DeviceCycleRunner:
+    """Run loading/unloading cycles of an actuator problem under its devices.
+
+    Args:
+        problem: The :class:`workbench.problem.CavityProblem`, at rest, built with the
+            relaxation term ``term`` as its extra residual.
+        term: Its :class:`workbench.relaxation.RelaxationTerm`.
+        probe: Its :class:`workbench.stability.InertiaProbe`.
+        observe: Records a state: ``observe(problem, point) -> (index, negative_pivots)``,
+            counting under ``point.device``; the record is appended to ``records``.
+        records: The recorded states (dicts with ``cavity_volume`` and ``pressure``).
+        settings: Stepping and relaxation.
+        dead_volume: Gas device: dead volume (mm^3).
+        p_atm: Atmospheric pressure (MPa).
+    """
+
+    def __init__(self, problem, term, probe, observe: Callable, records: list,
+                 settings: CycleSettings, dead_volume: float, p_atm: float):  # fmt: skip
+        self.problem = problem
+        self.records = records
+        self.comm = problem.comm
+        self.term = term
+        self.probe = probe
+        self.observe = observe
+        self.settings = settings
+        self.dead_volume = dead_volume
+        self.p_atm = p_atm
+        self.x_rest = problem.get_state()
+        self.rest_volume = problem.cavity_volume()
+        # Counts at rest (stable under every device): subtracted to give unstable modes.
+        self.offset = {d: self._count(d) for d in ("volume", "pressure", "gas")}
+        self.events: list[dict] = []
+        # A snap that carries the volume past this has no stable landing (set by the caller).
+        self.runaway_volume: float | None = None
+        self._last = (-1, 0)  # (index, negative pivots) of the last recorded state
+
+    # -- counting and recording -------------------------------------------------------------
+
+    def _count(self, device: str) -> int:
+        return self.probe.negative_pivots(device=device, gas=(self.dead_volume, self.p_atm))
+
+    def unstable_modes(self, device: str, negative_pivots: int) -> int:
+        return negative_pivots - self.offset[device]
+
+    def _record(self, problem, point: PathPoint) -> int:
+        self._last = self.observe(problem, point)
+        return self._last[0]
+
+    def _record_here(self, device: str, its: int = 0, wall: float = 0.0) -> int:
+        pb = self.problem
+        point = PathPoint(
+            float(pb.control.target), pb.cavity_volume(), pb.cavity_pressure(), its, wall,
+            False, device,
+        )  # fmt: skip
+        return self._record(pb, point)
+
+    def _stable_now(self, device: str) -> bool:
+        return self.unstable_modes(device, self._count(device)) <= 0
+
+    # -- one leg --------------------------------------------------------------------------
+
+    def _leg(
+        self, device: str, end: float, phase: str, cycle: dict, stop_volume: float | None = None
+    ) -> bool:
+        """Step the device's control from the current state to ``end``, snapping as needed.
+
+        With ``stop_volume`` the leg also ends (complete) at the first recorded state whose
+        volume reaches it (pressure and gas loading: the inflation's end volume).
+        """
+        pb, s = self.problem, self.settings
+        control = pb.control
+        max_step = abs(end - float(control.target)) / s.steps
+        min_step = s.min_step * max_step
+        follower = PathFollower(
+            pb,
+            # A correction 3x the predictor's move and larger than a pseudo-time step's
+            # largest move is a jump to another branch, not this branch's curvature.
+            StepSettings(
+                max_step=max_step,
+                min_step=min_step,
+                jump_guard=3.0,
+                jump_floor=s.relaxation.max_move,
+                bridge_gas=False,
+            ),
+            on_point=self._record,
+            show_progress=False,
+        )
+        positions = cycle[f"{phase}_positions"]
+        first_step = None
+        snaps = 0
+        x_before = None  # the stable state before x_stable (the secant at a limit point)
+        while True:
+            x_stable = pb.get_state()
+            c_stable = float(control.target)
+            index_stable = positions[-1]
+            recorded = []
+            reached = [False]
+
+            def unstable(rec=recorded, reached=reached) -> bool:
+                nonlocal x_stable, c_stable, index_stable, x_before
+                index, count = self._last
+                if self.unstable_modes(device, count) > 0:
+                    return True
+                rec.append(index)
+                x_before = x_stable
+                x_stable, c_stable, index_stable = pb.get_state(), float(control.target), index
+                if stop_volume is not None and pb.cavity_volume() >= stop_volume:
+                    reached[0] = True
+                return reached[0]
+
+            path = follower.follow([end], stop_when=unstable, first_step=first_step)
+            positions.extend(recorded)
+            if path.status == "complete" or reached[0]:
+                return True
+            if snaps >= s.max_snaps:
+                cycle["message"] = f"{device} {phase}: more than {s.max_snaps} snaps"
+                return False
+            direction = np.sign(end - c_stable)
+            kick = None
+            t0 = time.perf_counter()
+            if path.status == "stopped_by_condition":
+                kind = "bifurcation"
+                x_hi, c_hi = pb.get_state(), float(control.target)
+                # Locate the loss of stability between the last stable state and this one.
+                x_lo, c_lo, located = x_stable, c_stable, False
+                folded = None
+                # Each midpoint is reached from the stable end by the step control (no
+                # recording): a single Newton solve from there may not converge.
+                walker = PathFollower(
+                    pb, StepSettings(min_step=min_step, bridge_gas=False), show_progress=False
+                )
+                for _ in range(s.bisections):
+                    c_mid = 0.5 * (c_lo + c_hi)
+                    control.target = c_lo
+                    pb.set_state(x_lo)
+                    if walker.follow([c_mid]).status != "complete":
+                        # The branch folds before c_mid: a limit point of the device, not a
+                        # bifurcation; the walker stopped at the fold (stable).
+                        info(
+                            self.comm,
+                            f"  bisection at {device} = {c_mid:.6g}: not reached (a limit "
+                            f"point at {device} = {float(control.target):.6g})",
+                        )
+                        folded = (pb.get_state(), float(control.target))
+                        break
+                    stable = self._stable_now(device)
+                    info(
+                        self.comm,
+                        f"  bisection at {device} = {c_mid:.6g}: "
+                        f"{'stable' if stable else 'unstable'}",
+                    )
+                    if stable:
+                        x_lo, c_lo, located = pb.get_state(), c_mid, True
+                    else:
+                        x_hi, c_hi = pb.get_state(), c_mid
+                if folded is not None:
+                    kind = "limit point"
+                    x_fold, c_fold = folded
+                    control.target = c_fold
+                    pb.set_state(x_fold)
+                    index_stable = self._record_here(device)
+                    positions.append(index_stable)
+                    c_snap = c_fold + direction * 2.0 * min_step
+                    control.target = c_snap
+                    kick = self._secant_kick(x_fold, x_lo)
+                else:
+                    if located:  # the last stable state, next to the critical one
+                        control.target = c_lo
+                        pb.set_state(x_lo)
+                        index_stable = self._record_here(device)
+                        positions.append(index_stable)
+                    control.target = c_hi
+                    pb.set_state(x_hi)
+                    self._count(device)  # the probe's matrix at the unstable state
+                    mode = critical_mode(pb, self.probe.matrix)
+                    if mode is not None:
+                        scale = self.comm.allreduce(
+                            float(np.max(np.abs(mode.field[pb.displacement_dofs_owned]))),
+                            op=MPI.MAX,
+                        )
+                        kick = mode.field * (s.relaxation.perturbation / scale)
+                    c_snap = c_hi
+            else:
+                kind = "limit point"
+                c_snap = c_stable + direction * 2.0 * min_step
+                control.target = c_snap
+                if x_before is not None:
+                    kick = self._secant_kick(x_stable, x_before)
+            origin = self._state_of(index_stable)
+            snaps += 1
+            limit = self.runaway_volume
+
+            def runaway(limit=limit) -> str | None:
+                v = pb.cavity_volume()
+                if limit is not None and v > limit:
+                    return (
+                        f"the cavity inflates without bound under {device} control (V - V0 = "
+                        f"{v - self.rest_volume:.4g} mm^3 > {limit - self.rest_volume:.4g}): "
+                        "no stable state at this setting"
+                    )
+                return None
+
+            result = relax(
+                pb,
+                self.term,
+                s.relaxation,
+                device,
+                is_stable=lambda: self._stable_now(device),
+                energy=lambda: device_energy(pb, device, self.dead_volume, self.p_atm),
+                kick=kick,
+                abort=runaway,
+            )
+            event = {
+                "device": device,
+                "phase": phase,
+                "type": kind,
+                "control": c_snap,
+                "volume": origin[0],
+                "pressure": origin[1],
+                "landed": result.landed,
+                "relaxation_steps": result.steps,
+                "relaxation_jacobians": result.jacobians,
+                "relaxation_wall_time_s": result.wall_time,
+                "travel_mm": result.travel,
+            }
+            if not result.landed:
+                event["message"] = result.message
+                self.events.append(event)
+                cycle["message"] = (
+                    f"{device} {phase}: the snap at {device} = {c_snap:.6g} {UNITS[device]} "
+                    f"did not land ({result.message})"
+                )
+                info(self.comm, cycle["message"])
+                return False
+            index = self._record_here(device, wall=time.perf_counter() - t0)
+            positions.append(index)
+            v_to, p_to = pb.cavity_volume(), pb.cavity_pressure()
+            # Released = U_from - U_to + the device's work across the jump (the loop's share).
+            u_from = self.records[index_stable]["strain_energy"]
+            u_to = self.records[index]["strain_energy"]
+            m = (origin[1] + self.p_atm) * (origin[0] + self.dead_volume)
+            across = (
+                jump_work(device, origin[0], origin[1], v_to, p_to, m, self.dead_volume, self.p_atm)
+                if device != "volume"
+                else 0.5 * (origin[1] + p_to) * (v_to - origin[0])
+            )
+            event.update(
+                to_volume=v_to,
+                to_pressure=p_to,
+                landing_state=index,
+                energy_released_mJ=u_from - u_to + across,
+            )
+            self.events.append(event)
+            cycle["jumps"].append(
+                Jump(phase, c_snap, origin[0], origin[1], v_to, p_to, index_stable, index)
+            )
+            if stop_volume is not None and v_to >= stop_volume:
+                return True  # the snap carried the cavity past the end volume
+            info(
+                self.comm,
+                f"  {device} {phase}: snap at a {kind} ({device} = {c_snap:.6g} "
+                f"{UNITS[device]}): V - V0 {origin[0] - self.rest_volume:.4g} -> "
+                f"{v_to - self.rest_volume:.4g} mm^3, p {origin[1] / MBAR:.3f} -> "
+                f"{p_to / MBAR:.3f} mbar; {result.steps} pseudo-time steps, "
+                f"{result.jacobians} LUs, {result.wall_time:.1f} s, "
+                f"{event['energy_released_mJ']:.3g} mJ released",
+            )
+            first_step = 0.1 * max_step  # the predictor starts afresh after a snap
+
+    def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
+        """The kick at a limit point: the shell moves on along the branch's tangent there.
+
+        The last secant, scaled to ``perturbation`` (max norm); without it the flow would
+        crawl through the fold's bottleneck, driven only by the 2 min_step beyond it.
+        """
+        pb = self.problem
+        scale = pb.max_displacement_change(x_fold, x_before)
+        if scale == 0.0:
+            return None
+        secant = (x_fold - x_before)[: pb.system.n_owned]
+        return secant * (self.settings.relaxation.perturbation / scale)
+
+    def _state_of(self, index: int) -> tuple[float, float]:
+        record = self.records[index]
+        return record["cavity_volume"], record["pressure"]
+
+    # -- the whole cycle ------------------------------------------------------------------
+
+    def run(self, device: str, end: float, stop_volume: float | None = None) -> DeviceCycle:
+        """Load from rest to ``end`` (the device's control variable) and unload to rest.
+
+        Args:
+            device: ``"volume"``, ``"pressure"`` or ``"gas"``.
+            end: Control value at the end of the inflation (mm^3, MPa or mJ); with
+                ``stop_volume`` the largest one.
+            stop_volume: The inflation ends where the volume first reaches this (mm^3).
+        """
+        pb = self.problem
+        pb.set_state(self.x_rest)
+        pb.control = make_control(device, 0.0, self.dead_volume, self.p_atm)
+        rest = pb.control.value_at(pb.cavity_volume(), pb.cavity_pressure())
+        pb.control.target = rest
+        start = self._record_here(device)
+        cycle = {"loading_positions": [start], "unloading_positions": [], "jumps": []}
+        cycle["message"] = ""
+        t0 = time.perf_counter()
+        ok = self._leg(device, end, "loading", cycle, stop_volume)
+        if ok:
+            cycle["unloading_positions"].append(cycle["loading_positions"][-1])
+            ok = self._leg(device, rest, "unloading", cycle)
+        v = np.array([r["cavity_volume"] for r in self.records])
+        p = np.array([r["pressure"] for r in self.records])
+        pairs = {(j.path_position, j.landing_position) for j in cycle["jumps"]}
+        load = np.array(cycle["loading_positions"], float)
+        unload = np.array(cycle["unloading_positions"], float)
+        args = (self.dead_volume, self.p_atm)
+        w_in = work_along(device, v, p, load, pairs, *args)
+        w_out = -work_along(device, v, p, unload, pairs, *args) if len(unload) else 0.0
+        info(
+            self.comm,
+            f"{device} control cycle: {'complete' if ok else 'incomplete'}, "
+            f"{len(load) + len(unload)} states, {len(cycle['jumps'])} snaps, "
+            f"W_in = {w_in:.4g} mJ, W_out = {w_out:.4g} mJ, {time.perf_counter() - t0:.1f} s",
+        )
+        return DeviceCycle(
+            device=device,
+            loading_volume=v[load.astype(int)],
+            loading_pressure=p[load.astype(int)],
+            unloading_volume=v[unload.astype(int)] if len(unload) else np.zeros(0),
+            unloading_pressure=p[unload.astype(int)] if len(unload) else np.zeros(0),
+            loading_positions=load,
+            unloading_positions=unload,
+            jumps=cycle["jumps"],
+            work_in=w_in,
+            work_out=w_out if ok else 0.0,
+            complete=ok,
+            message=cycle["message"],
+        )
+
+
+def empty_cycle(device: str, message: str) -> DeviceCycle:
+    """The cycle of a device that could not be run (``message`` says why)."""
+    empty = np.zeros(0)
+    return DeviceCycle(device, empty, empty, empty, empty, complete=False, message=message)

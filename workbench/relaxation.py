@@ -1,0 +1,285 @@
+r"""Snaps under a loading device: where the device loses its branch, relax to a stable state.
+
+Where a device can no longer follow its equilibrium branch (a limit point of its control
+variable, or a bifurcation where the branch loses stability), a real cavity snaps: the shell
+moves dynamically at the device's current setting until damping brings it to rest on another,
+stable equilibrium. The landing state is computed here without resolving the vibration, as
+the overdamped limit of  M u'' + alpha M u' + r(u) = 0  (mass-proportional damping dominating
+inertia): the gradient flow  alpha M u' = -r(u)  at fixed device setting, integrated by
+backward Euler in pseudo-time,
+
+    r(u_{k+1}) + sigma_k M (u_{k+1} - u_k) = 0,        sigma_k = alpha / dtau_k,
+
+with the device equation (V, p or gas amount held) in the bordered system as usual and M the
+displacement mass matrix of unit density (mm^3). Each step is a minimizing movement of the
+device's energy Pi (strain energy under volume control, U - p V under pressure control, U plus
+the gas's free energy under gas control):
+
+    u_{k+1} = argmin  Pi(u) + sigma_k / 2 |u - u_k|_M^2,
+
+so Pi falls at every step and the flow cannot climb back to the state it left; a step is
+accepted only if Pi did not rise (Newton on a non-convex step problem can converge to a
+saddle, then sigma is raised). sigma is adapted to the motion: a step that moved the shell by
+more than ``max_move`` (max norm, mm) raises it, a smaller one lowers it, so the flow is
+resolved where the shell accelerates and turns into Newton's method as it lands. Every
+``landing`` check tries a plain static solve from the flow's state: it is the landing state
+when it converges next to it and the inertia count says it is stable under the device.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+
+from workbench.config import check_keys, check_range
+from workbench.log import info
+
+
+@dataclass
+class RelaxationSettings:
+    """Pseudo-time relaxation of a snap (``[snap]`` keys).
+
+    Attributes:
+        max_move: Largest displacement increment of one pseudo-time step (mm, max norm).
+        initial_shift: First sigma (MPa/mm^2 = N/mm^4 with unit density).
+        max_steps: Pseudo-time steps before the snap is declared lost.
+        landing_move: A static solve is tried once a step moved less than this x max_move.
+        perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
+        momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
+            (backward Euler of a damped second-order flow; 0: the plain gradient flow). The
+            motion carries the state through the flat energy of a fold's neighbourhood.
+    """
+
+    max_move: float = 0.25
+    initial_shift: float = 1e-2
+    max_steps: int = 200
+    landing_move: float = 0.05
+    perturbation: float = 0.02
+    momentum: float = 0.8
+
+    @classmethod
+    def from_dict(cls, d: dict, name: str = "snap") -> RelaxationSettings:
+        keys = [
+            "max_move",
+            "initial_shift",
+            "max_steps",
+            "landing_move",
+            "perturbation",
+            "momentum",
+        ]
+        check_keys(name, d, keys)
+        return cls(
+            max_move=check_range(f"{name}.max_move", d.get("max_move", 0.25), 0, 10, low_open=True),
+            initial_shift=check_range(
+                f"{name}.initial_shift", d.get("initial_shift", 1e-2), 0, 1e6, low_open=True
+            ),
+            max_steps=int(check_range(f"{name}.max_steps", d.get("max_steps", 200), 1, 100000)),
+            landing_move=check_range(
+                f"{name}.landing_move", d.get("landing_move", 0.05), 0, 1, low_open=True
+            ),
+            perturbation=check_range(
+                f"{name}.perturbation", d.get("perturbation", 0.02), 0, 10, low_open=True
+            ),
+            momentum=check_range(
+                f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
+            ),
+        )
+
+
+class RelaxationTerm:
+    """The pseudo-time term sigma M (u - u_k) . v as an ``extra_residual`` of CavityProblem.
+
+    sigma is a ``fem.Constant`` (0 outside a snap: the static problem, the same forms) and
+    u_k a Function of the state's space, so a snap recompiles nothing.
+    """
+
+    def __call__(self, ctx) -> ufl.Form:
+        space = ctx.space
+        mesh = space.mesh
+        gdim = mesh.geometry.dim
+        self.start = fem.Function(space, name="relaxation_start")
+        self.shift = fem.Constant(mesh, 0.0)
+        mixed = ctx.u is not ctx.state
+
+        def displacement(e):
+            return ufl.as_vector([e[i] for i in range(gdim)]) if mixed else e
+
+        degree = 2 * space.ufl_element().embedded_superdegree
+        dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
+        # sigma M (u - u_k) . v  (unit density: M_ij = \int phi_i . phi_j dX)
+        return (
+            self.shift
+            * ufl.dot(displacement(ctx.state) - displacement(self.start), displacement(ctx.test))
+            * dxm
+        )
+
+
+@dataclass
+class RelaxResult:
+    """How a snap relaxed.
+
+    Attributes:
+        landed: A stable equilibrium was reached (the problem is there); else the problem is
+            back at the state the snap started from.
+        steps: Pseudo-time steps taken (accepted and rejected).
+        jacobians: Fresh Jacobians (LU factorisations) used.
+        wall_time: Seconds.
+        travel: Largest displacement change between start and landing (mm).
+        message: Why it did not land, if it did not.
+    """
+
+    landed: bool
+    steps: int
+    jacobians: int
+    wall_time: float
+    travel: float = 0.0
+    message: str = ""
+
+
+def device_energy(problem, device: str, dead_volume: float = 0.0, p_atm: float = 0.0) -> float:
+    """Pi of the whole device at the current state (mJ); its stationary points are equilibria.
+
+    Volume control: U (the volume is held). Pressure control: U - p V. Gas control: U plus the
+    isothermal gas's free energy -m ln(V + V_dead) + p_atm V at the current gas amount m.
+    """
+    energy = problem.strain_energy()
+    volume, pressure = problem.cavity_volume(), problem.cavity_pressure()
+    if device == "pressure":
+        return energy - pressure * volume
+    if device == "gas":
+        m = float(problem.control.target)
+        return energy - m * math.log(volume + dead_volume) + p_atm * volume
+    return energy
+
+
+def relax(
+    problem,
+    term: RelaxationTerm,
+    settings: RelaxationSettings,
+    device: str,
+    is_stable: Callable[[], bool],
+    energy: Callable[[], float],
+    kick: np.ndarray | None = None,
+    abort: Callable[[], str | None] | None = None,
+) -> RelaxResult:
+    """Carry the problem from its current (non-equilibrium or unstable) state to a stable one.
+
+    Args:
+        problem: The :class:`workbench.problem.CavityProblem`, built with ``term`` as its
+            extra residual, its control set to the device at the snap's setting.
+        term: The relaxation term of ``problem``.
+        settings: Step control.
+        device: Name of the device (for the log).
+        is_stable: Collective: True if the current equilibrium is stable under the device.
+        energy: Collective: the device's energy Pi at the current state.
+        kick: Added to the field part of the state first (a bifurcation's critical mode).
+        abort: Collective, after every accepted step: a message ends the relaxation there
+            (e.g. the cavity inflating without bound under pressure control).
+    """
+    comm = problem.comm
+    system = problem.system
+    t0 = time.perf_counter()
+    lu0 = system.timings.jacobians
+    x_start = problem.get_state()
+    x = x_start.copy()
+    if kick is not None:
+        x[: len(kick)] += kick
+    problem.set_state(x)
+    sigma = settings.initial_shift
+    # Below the most negative eigenvalue of K (M metric) the step problem is not convex and
+    # Newton fails or finds a saddle: the smallest failing sigma is remembered (floor) and
+    # approached again only slowly.
+    floor = 0.0
+    steps, since_try = 0, 0
+    message = "no stable equilibrium within the step limit"
+    landed = False
+    # The first step also brings the state onto the device's new setting (work done by the
+    # device), so the descent test starts with the second.
+    pi_k = math.inf
+    velocity = None  # u_k - u_{k-1} of the last accepted step (full local array)
+    n_local = len(problem.state.x.array)
+    for steps in range(1, settings.max_steps + 1):
+        x_k = problem.get_state()
+        local_k = problem.state.x.array.copy()
+        centre = local_k if velocity is None else local_k + settings.momentum * velocity
+        term.start.x.array[:] = centre
+        term.shift.value = sigma
+        if velocity is not None:  # Newton starts from the centre (the motion's prediction)
+            guess = x_k.copy()
+            n = problem.system.n_owned
+            guess[:n] = centre[:n]
+            problem.set_state(guess)
+        problem.invalidate()
+        result = problem.solve()
+        ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
+        pi_new = energy() if ok else math.inf
+        # Minimizing movement: Pi(u_{k+1}) + sigma/2 |du|_M^2 <= Pi(u_k); a rise (beyond
+        # round-off) means Newton found a saddle of the step problem.
+        descent = velocity is not None or pi_new <= pi_k + 1e-12 * max(1.0, abs(pi_k))
+        if not ok or not descent:
+            info(
+                comm,
+                f"    pseudo-time step {steps} rejected: sigma = {sigma:.3g}, "
+                + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else f"Newton: {result.reason}"),
+            )
+            problem.set_state(x_k)
+            floor = max(floor, 2.0 * sigma)
+            sigma *= 3.0
+            velocity = None  # start the motion afresh
+            if sigma > 1e12 * settings.initial_shift:
+                message = f"the pseudo-time step failed up to sigma = {sigma:.3g}"
+                break
+            continue
+        move = problem.max_displacement_change(problem.get_state(), x_k)
+        info(
+            comm,
+            f"    pseudo-time step {steps}: sigma = {sigma:.3g}, move {move:.3g} mm, "
+            f"Pi {pi_new:.6g} mJ, {result.iterations} its, "
+            f"{result.extra.get('jacobians', '-')} LUs",
+        )
+        pi_k = pi_new
+        velocity = problem.state.x.array[:n_local] - local_k
+        stop = abort() if abort is not None else None
+        if stop:
+            message = stop
+            break
+        # sigma follows the motion (~max_move per step while the shell travels), not below
+        # the floor, which decays so that a stiffening landing basin is felt.
+        floor *= 0.9
+        sigma = max(floor, sigma * min(4.0, max(0.5, move / settings.max_move)))
+        since_try += 1
+        # Try to land once the flow slows down after it has left the start (or late).
+        left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
+        slow = move < settings.landing_move * settings.max_move
+        if slow and since_try >= 2 and (left or steps >= 30):
+            since_try = 0
+            x_flow = problem.get_state()
+            term.shift.value = 0.0
+            problem.invalidate()
+            result = problem.solve()
+            ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
+            if (
+                ok
+                and problem.max_displacement_change(problem.get_state(), x_flow) < settings.max_move
+            ):
+                if is_stable():
+                    landed = True
+                    break
+            problem.set_state(x_flow)
+    term.shift.value = 0.0
+    problem.invalidate()
+    wall = time.perf_counter() - t0
+    jacobians = system.timings.jacobians - lu0
+    if not landed:
+        problem.set_state(x_start)
+        info(comm, f"  {device} snap: not landed after {steps} pseudo-time steps ({message})")
+        return RelaxResult(False, steps, jacobians, wall, message=message)
+    travel = problem.max_displacement_change(problem.get_state(), x_start)
+    return RelaxResult(True, steps, jacobians, wall, travel)
