@@ -47,3 +47,34 @@ def test_unstable_counts_and_critical_points_on_the_sphere(comm):
         (p_event,) = [e for e in result["critical_points"] if e["device"] == "pressure"]
         assert 2.6 < p_event["volume"] / V0 < 3.2
         probe.destroy()
+
+
+def test_device_borders_count_what_the_path_slope_formulas_count(comm):
+    # Two derivations of the unstable modes per device: from the volume-controlled count and
+    # the path slope dV/dp (Haynsworth, the determinant lemma: `classify`), and from each
+    # device's own symmetric bordered matrix (pressure [[K, 0], [0, 1]], gas
+    # [[K, -b], [-b^T, -1/(k c)]]) minus its count at rest. They must agree at every state
+    # away from the critical points (there the path slope is a finite difference).
+    problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
+    probe = InertiaProbe(problem)
+    gas = (50 * V0, P_ATM)
+    counts = {d: [probe.negative_pivots(device=d, gas=gas)] for d in ("volume", "pressure", "gas")}
+    volumes, pressures = [problem.cavity_volume()], [problem.cavity_pressure()]
+
+    def on_point(pb, point):
+        for d in counts:
+            counts[d].append(probe.negative_pivots(device=d, gas=gas))
+        volumes.append(point.volume)
+        pressures.append(point.pressure)
+
+    PathFollower(problem, on_point=on_point, show_progress=False).follow(
+        np.linspace(V0, 5.0 * V0, 21)[1:]
+    )
+    result = classify(counts["volume"], volumes, pressures, dead_volume=gas[0], p_atm=P_ATM)
+    v = np.array(volumes) / V0
+    away = (np.abs(v - 2.90) > 0.25) & (np.abs(v - 3.69) > 0.25)
+    for device in ("pressure", "gas"):
+        own = np.array(counts[device]) - counts[device][0]
+        assert np.array_equal(own[away], result["unstable"][device][away]), device
+    assert np.any(np.array(counts["pressure"])[v > 3.1] > counts["pressure"][0])
+    probe.destroy()

@@ -52,6 +52,8 @@ class RelaxationSettings:
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
+        step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
+            only the landing is solved to the scene's tolerances).
         momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
             (backward Euler of a damped second-order flow; 0: the plain gradient flow). The
             motion carries the state through the flat energy of a fold's neighbourhood.
@@ -63,6 +65,7 @@ class RelaxationSettings:
     landing_move: float = 0.05
     perturbation: float = 0.02
     momentum: float = 0.8
+    step_rtol: float = 1e-6
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "snap") -> RelaxationSettings:
@@ -89,6 +92,9 @@ class RelaxationSettings:
             ),
             momentum=check_range(
                 f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
+            ),
+            step_rtol=check_range(
+                f"{name}.step_rtol", d.get("step_rtol", 1e-6), 0.0, 0.1, low_open=True
             ),
         )
 
@@ -204,6 +210,13 @@ def relax(
     # device), so the descent test starts with the second.
     pi_k = math.inf
     velocity = None  # u_k - u_{k-1} of the last accepted step (full local array)
+    snes = problem.system.snes
+    tolerances = snes.getTolerances()
+
+    def step_tolerances(loose: bool) -> None:
+        rtol, atol, stol, max_it = tolerances
+        snes.setTolerances(rtol=max(rtol, settings.step_rtol) if loose else rtol, atol=atol)
+
     n_local = len(problem.state.x.array)
     for steps in range(1, settings.max_steps + 1):
         x_k = problem.get_state()
@@ -211,6 +224,7 @@ def relax(
         centre = local_k if velocity is None else local_k + settings.momentum * velocity
         term.start.x.array[:] = centre
         term.shift.value = sigma
+        step_tolerances(True)
         if velocity is not None:  # Newton starts from the centre (the motion's prediction)
             guess = x_k.copy()
             n = problem.system.n_owned
@@ -262,6 +276,7 @@ def relax(
             since_try = 0
             x_flow = problem.get_state()
             term.shift.value = 0.0
+            step_tolerances(False)
             problem.invalidate()
             result = problem.solve()
             ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
@@ -274,6 +289,7 @@ def relax(
                     break
             problem.set_state(x_flow)
     term.shift.value = 0.0
+    step_tolerances(False)
     problem.invalidate()
     wall = time.perf_counter() - t0
     jacobians = system.timings.jacobians - lu0
