@@ -201,8 +201,10 @@ def test_volume_control_cycle_returns_to_rest_through_stable_states(device_run):
 def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
     # Energy balance of a conservative structure under a device: along an equilibrium branch
     # dU = p dV, so the loop W_in - W_out equals the energy the snaps release,
-    # sum (U_before - U_after) at fixed V. Tolerance 1e-3 W_in (the trapezoidal rule on the
-    # branches); it fails if a recorded state is not an equilibrium or a jump is unrecorded.
+    # sum (U_before - U_after) at fixed V. Tolerance 1e-3 W_in: the trapezoidal rule on the
+    # branches (measured 5e-4 W_in, nearly all of it from the coarse step across the kink where
+    # the tilted branch rejoins the axisymmetric one on unloading); it fails if a state is not
+    # an equilibrium or a snap goes unrecorded (the 4-snap variant released 2.6 % of W_in).
     _, summary, _ = device_run
     q = summary["devices"]["volume"]
     released = sum(e["energy_released_mJ"] for e in summary["snap_events"] if e["landed"])

@@ -221,7 +221,18 @@ def relax(
     for steps in range(1, settings.max_steps + 1):
         x_k = problem.get_state()
         local_k = problem.state.x.array.copy()
-        centre = local_k if velocity is None else local_k + settings.momentum * velocity
+        centre = local_k
+        if velocity is not None:
+            # The inertial drift mu (u_k - u_{k-1}), at most max_move: beyond that it is no
+            # longer the flow's prediction but a ballistic coast that sigma cannot brake.
+            drift = settings.momentum * velocity
+            dofs = problem.displacement_dofs_owned
+            size = comm.allreduce(
+                float(np.max(np.abs(drift[dofs]))) if len(dofs) else 0.0, op=MPI.MAX
+            )
+            if size > settings.max_move:
+                drift *= settings.max_move / size
+            centre = local_k + drift
         term.start.x.array[:] = centre
         term.shift.value = sigma
         step_tolerances(True)
@@ -252,9 +263,14 @@ def relax(
                 break
             continue
         move = problem.max_displacement_change(problem.get_state(), x_k)
+        # The force-driven part of the move (from the centre): what sigma controls.
+        x_centre = x_k.copy()
+        x_centre[: problem.system.n_owned] = centre[: problem.system.n_owned]
+        pushed = problem.max_displacement_change(problem.get_state(), x_centre)
         info(
             comm,
-            f"    pseudo-time step {steps}: sigma = {sigma:.3g}, move {move:.3g} mm, "
+            f"    pseudo-time step {steps}: sigma = {sigma:.3g}, move {move:.3g} mm "
+            f"(pushed {pushed:.3g}), "
             f"Pi {pi_new:.6g} mJ, {result.iterations} its, "
             f"{result.extra.get('jacobians', '-')} LUs",
         )
@@ -267,7 +283,7 @@ def relax(
         # sigma follows the motion (~max_move per step while the shell travels), not below
         # the floor, which decays so that a stiffening landing basin is felt.
         floor *= 0.9
-        sigma = max(floor, sigma * min(4.0, max(0.5, move / settings.max_move)))
+        sigma = max(floor, sigma * min(4.0, max(0.5, pushed / settings.max_move)))
         since_try += 1
         # Try to land once the flow slows down after it has left the start (or late).
         left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
