@@ -327,7 +327,7 @@ class ActuatorModel:
             )
 
         # The device method's snaps relax in pseudo-time: sigma M (u - u_k) (0 otherwise).
-        self.relaxation = RelaxationTerm() if relaxation else None
+        self.relaxation = RelaxationTerm(settings.cycle.relaxation.metric) if relaxation else None
         if self.relaxation is not None and extra_residual is not None:
             raise ValueError("the relaxation term and another extra residual are exclusive")
         self.problem = cavity_problem(dirichlet, "actuator", extra_residual or self.relaxation)

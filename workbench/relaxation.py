@@ -38,8 +38,10 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from workbench.config import check_keys, check_range
+from workbench.config import check_choice, check_keys, check_range
 from workbench.log import info
+
+METRICS = ("stiffness", "mass")
 
 
 @dataclass
@@ -52,6 +54,7 @@ class RelaxationSettings:
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
+        metric: ``"stiffness"`` or ``"mass"``: the flow's metric (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
             only the landing is solved to the scene's tolerances).
         momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
@@ -66,6 +69,7 @@ class RelaxationSettings:
     perturbation: float = 0.02
     momentum: float = 0.8
     step_rtol: float = 1e-6
+    metric: str = "stiffness"
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "snap") -> RelaxationSettings:
@@ -96,15 +100,25 @@ class RelaxationSettings:
             step_rtol=check_range(
                 f"{name}.step_rtol", d.get("step_rtol", 1e-6), 0.0, 0.1, low_open=True
             ),
+            metric=check_choice(f"{name}.metric", d.get("metric", "stiffness"), METRICS),
         )
 
 
 class RelaxationTerm:
-    """The pseudo-time term sigma M (u - u_k) . v as an ``extra_residual`` of CavityProblem.
+    """The pseudo-time term sigma D (u - u_k) . v as an ``extra_residual`` of CavityProblem.
 
-    sigma is a ``fem.Constant`` (0 outside a snap: the static problem, the same forms) and
-    u_k a Function of the state's space, so a snap recompiles nothing.
+    D is the metric of the flow (``metric``): ``"stiffness"``, the initial shear stiffness
+    a(w, v) = integral of 2 mu dev eps(w) : dev eps(v) dX (the region stiffness included; sigma is
+    dimensionless, as a stiffness-proportional Rayleigh damping beta K_0 would be), or
+    ``"mass"``, the unit-density mass matrix integral of w . v dX (sigma in MPa/mm^2). In the
+    stiffness metric a stiff region (the tip disc) and a soft flank move on the same pseudo-time
+    scale; in the mass metric a stiff, localized mode has a huge eigenvalue and forces a huge
+    sigma. sigma is a ``fem.Constant`` (0 outside a snap: the static problem) and u_k a
+    Function of the state's space, so a snap recompiles nothing.
     """
+
+    def __init__(self, metric: str = "stiffness"):
+        self.metric = metric
 
     def __call__(self, ctx) -> ufl.Form:
         space = ctx.space
@@ -117,14 +131,21 @@ class RelaxationTerm:
         def displacement(e):
             return ufl.as_vector([e[i] for i in range(gdim)]) if mixed else e
 
-        degree = 2 * space.ufl_element().embedded_superdegree
-        dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
-        # sigma M (u - u_k) . v  (unit density: M_ij = \int phi_i . phi_j dX)
-        return (
-            self.shift
-            * ufl.dot(displacement(ctx.state) - displacement(self.start), displacement(ctx.test))
-            * dxm
-        )
+        w = displacement(ctx.state) - displacement(self.start)
+        v = displacement(ctx.test)
+        if self.metric == "mass":
+            degree = 2 * space.ufl_element().embedded_superdegree
+            dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
+            # sigma M (u - u_k) . v  (unit density: M_ij = integral of phi_i . phi_j dX)
+            return self.shift * ufl.dot(w, v) * dxm
+
+        def dev_strain(z):
+            e = ufl.sym(ufl.grad(z))
+            return e - ufl.tr(e) / gdim * ufl.Identity(gdim)
+
+        # sigma a(u - u_k, v), a the initial shear stiffness (no bulk part: no locking).
+        mu = ctx.material.mu
+        return self.shift * 2.0 * mu * ufl.inner(dev_strain(w), dev_strain(v)) * ctx.dx
 
 
 @dataclass
