@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import ufl
@@ -73,14 +73,7 @@ class RelaxationSettings:
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "snap") -> RelaxationSettings:
-        keys = [
-            "max_move",
-            "initial_shift",
-            "max_steps",
-            "landing_move",
-            "perturbation",
-            "momentum",
-        ]
+        keys = [f.name for f in fields(cls)]
         check_keys(name, d, keys)
         return cls(
             max_move=check_range(f"{name}.max_move", d.get("max_move", 0.25), 0, 10, low_open=True),
