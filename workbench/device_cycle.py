@@ -25,7 +25,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from mpi4py import MPI
 
 from workbench import MBAR
 from workbench.branching import critical_mode
@@ -258,9 +257,7 @@ class DeviceCycleRunner:
                     pb.set_state(x_fold)
                     index_stable = self._record_here(device)
                     positions.append(index_stable)
-                    c_snap = c_fold + direction * 2.0 * min_step
-                    control.target = c_snap
-                    kick = self._secant_kick(x_fold, x_lo)
+                    fold = (x_fold, c_fold, x_lo)
                 else:
                     if located:  # the last stable state, next to the critical one
                         control.target = c_lo
@@ -272,18 +269,18 @@ class DeviceCycleRunner:
                     self._count(device)  # the probe's matrix at the unstable state
                     mode = critical_mode(pb, self.probe.matrix)
                     if mode is not None:
-                        scale = self.comm.allreduce(
-                            float(np.max(np.abs(mode.field[pb.displacement_dofs_owned]))),
-                            op=MPI.MAX,
-                        )
+                        scale = pb.max_displacement(mode.field)
                         kick = mode.field * (s.relaxation.perturbation / scale)
                     c_snap = c_hi
             else:
                 kind = "limit point"
-                c_snap = c_stable + direction * 2.0 * min_step
+                fold = (x_stable, c_stable, x_before)
+            if kind == "limit point":  # just past the fold, kicked along the last secant
+                x_fold, c_fold, x_prev = fold
+                c_snap = c_fold + direction * 2.0 * min_step
                 control.target = c_snap
-                if x_before is not None:
-                    kick = self._secant_kick(x_stable, x_before)
+                if x_prev is not None:
+                    kick = self._secant_kick(x_fold, x_prev)
             origin = self._state_of(index_stable)
             snaps += 1
             limit = self.runaway_volume

@@ -294,11 +294,18 @@ class CavityProblem:
         """A copy of this rank's part of the bordered solution vector."""
         return self.system.x.getArray(readonly=True).copy()
 
+    def max_displacement(self, x: np.ndarray) -> float:
+        """Largest displacement entry of a field vector (mm, max norm; collective).
+
+        ``x`` is indexed like the state's array (owned entries first).
+        """
+        dofs = self.displacement_dofs_owned
+        local = float(np.max(np.abs(x[dofs]))) if len(dofs) else 0.0
+        return self.comm.allreduce(local, op=MPI.MAX)
+
     def max_displacement_change(self, x_a: np.ndarray, x_b: np.ndarray) -> float:
         """Largest displacement difference between two states (mm, max norm; collective)."""
-        dofs = self.displacement_dofs_owned
-        local = float(np.max(np.abs(x_a[dofs] - x_b[dofs]))) if len(dofs) else 0.0
-        return self.comm.allreduce(local, op=MPI.MAX)
+        return self.max_displacement(x_a - x_b)
 
     def set_state(self, values: np.ndarray) -> None:
         """Set the bordered solution vector (this rank's part) and the fields from it."""

@@ -240,10 +240,7 @@ def relax(
             # The inertial drift mu (u_k - u_{k-1}), at most max_move: beyond that it is no
             # longer the flow's prediction but a ballistic coast that sigma cannot brake.
             drift = settings.momentum * velocity
-            dofs = problem.displacement_dofs_owned
-            size = comm.allreduce(
-                float(np.max(np.abs(drift[dofs]))) if len(dofs) else 0.0, op=MPI.MAX
-            )
+            size = problem.max_displacement(drift)
             if size > settings.max_move:
                 drift *= settings.max_move / size
             centre = local_k + drift
