@@ -8,6 +8,7 @@ BENCHMARKS = {
     "sphere": "benchmarks.sphere",
     "actuator": "benchmarks.actuator",
     "sweep": "benchmarks.sweep",
+    "thickness": "benchmarks.thickness",
 }
 
 

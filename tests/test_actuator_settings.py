@@ -24,6 +24,7 @@ def test_reference_scene_resolves():
         ("material.mu=0", "material.mu"),
         ("model.variant='quarter'", "model.variant"),
         ("model.formulation='hybrid'", "formulation.kind"),
+        ("model.pressure_element='P2'", "formulation.pressure_element"),
         ("loading.volume_change=-5", "loading.volume_change"),
         ("loading.devices=['syringe']", "loading.devices"),
         ("mesh.order=3", "mesh.order"),

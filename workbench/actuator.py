@@ -159,11 +159,17 @@ class ActuatorSettings:
         geometry = DomeGeometry.from_dict(scene.get("geometry", {}))
         mesh = MeshOptions.from_dict(scene.get("mesh", {}))
         model = scene.get("model", {})
-        check_keys("model", model, ["variant", "formulation", "degree", "tip_stiffness"])
+        check_keys(
+            "model",
+            model,
+            ["variant", "formulation", "pressure_element", "degree", "tip_stiffness"],
+        )
         variant = check_choice("model.variant", model.get("variant", "half"), ("half", "full"))
         validate_geometry(geometry, mesh, variant)  # before any gmsh call
         formulation = Formulation(
-            kind=model.get("formulation", "mixed"), degree=model.get("degree", mesh.order)
+            kind=model.get("formulation", "mixed"),
+            degree=model.get("degree", mesh.order),
+            pressure_element=model.get("pressure_element", "P1"),
         )
         if formulation.degree != mesh.order:
             raise SettingsError(

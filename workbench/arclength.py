@@ -26,7 +26,7 @@ from mpi4py import MPI
 from workbench import MBAR
 from workbench.cavity import VolumeControl
 from workbench.log import info, progress
-from workbench.stepping import PathPoint, PathResult
+from workbench.stepping import PathPoint, PathResult, is_easy
 
 # Below this many minimum steps a regained mode is accepted (a genuine restabilisation).
 BRANCH_JUMP_MIN_STEPS = 8
@@ -400,12 +400,7 @@ class ArcLengthFollower:
             tangent = (d_field / length, d_p / length)
             x_prev = x_new
             states, lengths = [*states[-2:], x_new], [*lengths[-1:], length]
-            reuse = pb.system.reuse_ratio > 0.0
-            if (
-                result.extra["jacobians"] <= s.easy_jacobians
-                if reuse
-                else result.iterations <= s.easy_iterations
-            ):
+            if is_easy(pb.system, result, s.easy_iterations, s.easy_jacobians):
                 step = min(max_step, step * s.growth)
             if progress_value:
                 value = progress_value(point)

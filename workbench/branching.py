@@ -58,12 +58,16 @@ class CriticalMode:
     converged: int
 
 
-def critical_mode(problem, matrix: PETSc.Mat) -> CriticalMode | None:
+def critical_mode(problem, matrix: PETSc.Mat, unstable: int = 0) -> CriticalMode | None:
     """The eigenpair of ``matrix`` (the volume-controlled bordered Jacobian) nearest zero.
 
     Args:
         problem: The :class:`workbench.problem.CavityProblem` (its layout and dof sets).
         matrix: Assembled A at the state (e.g. the inertia probe's matrix after counting).
+        unstable: Number of negative eigenvalues the state is known to have (its inertia
+            count): if positive, ``unstable + 2`` pairs nearest zero are computed and the most
+            negative one returned (the direction a perturbation grows fastest), not the one
+            nearest zero.
 
     Returns:
         The mode, or None if SLEPc converged no eigenpair (collective).
@@ -93,12 +97,15 @@ def critical_mode(problem, matrix: PETSc.Mat) -> CriticalMode | None:
     eps.setTarget(0.0)
     eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
     eps.setFromOptions()
+    if unstable > 0:
+        eps.setDimensions(nev=unstable + 2)
     eps.solve()
     converged = eps.getConverged()
     mode = None
     if converged:
         pairs = [(eps.getEigenvalue(i).real, i) for i in range(converged)]
-        value, index = min(pairs, key=lambda pair: abs(pair[0]))
+        nearest = min(pairs, key=lambda pair: abs(pair[0]))
+        value, index = min(pairs) if unstable > 0 and min(pairs)[0] < 0.0 else nearest
         vr = matrix.createVecRight()
         eps.getEigenvector(index, vr)
         field = vr.getArray(readonly=True)[: system.n_owned].copy()

@@ -154,6 +154,17 @@ class DeviceCycleRunner:
     def _stable_now(self, device: str) -> bool:
         return self.unstable_modes(device, self._count(device)) <= 0
 
+    def unstable_mode(self, device: str, amplitude: float) -> np.ndarray | None:
+        """The current state's most unstable mode under the device, ``amplitude`` mm (max norm).
+
+        The mode nearest zero if the state is stable; None if SLEPc converged none.
+        """
+        unstable = self.unstable_modes(device, self._count(device))  # assembles the matrix
+        mode = critical_mode(self.problem, self.probe.matrix, unstable=max(unstable, 0))
+        if mode is None:
+            return None
+        return mode.field * (amplitude / self.problem.max_displacement(mode.field))
+
     # -- one leg --------------------------------------------------------------------------
 
     def _leg(
@@ -266,11 +277,7 @@ class DeviceCycleRunner:
                         positions.append(index_stable)
                     control.target = c_hi
                     pb.set_state(x_hi)
-                    self._count(device)  # the probe's matrix at the unstable state
-                    mode = critical_mode(pb, self.probe.matrix)
-                    if mode is not None:
-                        scale = pb.max_displacement(mode.field)
-                        kick = mode.field * (s.relaxation.perturbation / scale)
+                    kick = self.unstable_mode(device, s.relaxation.perturbation)
                     c_snap = c_hi
             else:
                 kind = "limit point"
@@ -304,6 +311,7 @@ class DeviceCycleRunner:
                 energy=lambda: device_energy(pb, device, self.dead_volume, self.p_atm),
                 kick=kick,
                 abort=runaway,
+                escape=lambda amplitude: self.unstable_mode(device, amplitude),
             )
             event = {
                 "device": device,

@@ -42,8 +42,12 @@ class Formulation:
     """Discretisation choices.
 
     Attributes:
-        kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (P_k-P_{k-1} u-p_s).
+        kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (u-p_s).
         degree: Displacement degree k (1 or 2).
+        pressure_element: Solid pressure p_s of the mixed formulation: ``"P1"`` (continuous
+            P_{k-1}, Taylor-Hood) or ``"P0"`` (one constant per cell, P2-P0: every cell's mean
+            J is constrained; on a single layer of cells through a shell, where Taylor-Hood lets
+            J oscillate from cell to cell, see docs/snaps.md).
         quadrature_degree: Volume quadrature degree (default 2k - 1 mixed, 2k displacement); the
             automatic degree of J^(-2/3) on curved cells explodes, so it is always explicit.
         surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
@@ -51,12 +55,14 @@ class Formulation:
 
     kind: str = "mixed"
     degree: int = 2
+    pressure_element: str = "P1"
     quadrature_degree: int | None = None
     surface_quadrature_degree: int | None = None
 
     def __post_init__(self):
         check_choice("formulation.kind", self.kind, ("displacement", "mixed"))
         check_choice("formulation.degree", self.degree, (1, 2))
+        check_choice("formulation.pressure_element", self.pressure_element, ("P1", "P0"))
         if self.kind == "mixed" and self.degree < 2:
             raise SettingsError(
                 "formulation.degree must be 2 for kind = 'mixed' (Taylor-Hood P2-P1)"
@@ -65,7 +71,15 @@ class Formulation:
     @classmethod
     def from_dict(cls, d: dict) -> Formulation:
         check_keys(
-            "formulation", d, ["kind", "degree", "quadrature_degree", "surface_quadrature_degree"]
+            "formulation",
+            d,
+            [
+                "kind",
+                "degree",
+                "pressure_element",
+                "quadrature_degree",
+                "surface_quadrature_degree",
+            ],
         )
         return cls(**d)
 
@@ -181,7 +195,10 @@ class CavityProblem:
         cell = mesh.basix_cell()
         el_u = basix.ufl.element("Lagrange", cell, fm.degree, shape=(gdim,))
         if fm.kind == "mixed":
-            el_p = basix.ufl.element("Lagrange", cell, fm.degree - 1)
+            if fm.pressure_element == "P0":
+                el_p = basix.ufl.element("DG", cell, 0)
+            else:
+                el_p = basix.ufl.element("Lagrange", cell, fm.degree - 1)
             space = fem.functionspace(mesh, basix.ufl.mixed_element([el_u, el_p]))
             displacement_space = space.sub(0)
         else:

@@ -179,6 +179,30 @@ def device_energy(problem, device: str, dead_volume: float = 0.0, p_atm: float =
     return energy
 
 
+MAX_ESCAPES = 4
+
+
+def _downhill(problem, x: np.ndarray, kick: np.ndarray, energy: Callable[[], float]):
+    """``x + kick`` or ``x - kick``, whichever has the lower device energy (collective)."""
+    sides = []
+    for sign in (1.0, -1.0):
+        y = x.copy()
+        y[: len(kick)] += sign * kick
+        problem.set_state(y)
+        sides.append((energy(), sign, y))
+    return min(sides, key=lambda side: (side[0], -side[1]))[2]
+
+
+def _newton_story(result) -> str:
+    """Why a solve failed, with its residual history (first, smallest, last |F|)."""
+    h = result.extra.get("history") or [math.nan]
+    return (
+        f"Newton: {result.reason}, {result.iterations} its, "
+        f"{result.extra.get('jacobians', '-')} LUs, |F| {h[0]:.3g} -> min {min(h):.3g}, "
+        f"last {h[-1]:.3g}"
+    )
+
+
 def relax(
     problem,
     term: RelaxationTerm,
@@ -188,6 +212,7 @@ def relax(
     energy: Callable[[], float],
     kick: np.ndarray | None = None,
     abort: Callable[[], str | None] | None = None,
+    escape: Callable[[float], np.ndarray | None] | None = None,
 ) -> RelaxResult:
     """Carry the problem from its current (non-equilibrium or unstable) state to a stable one.
 
@@ -202,6 +227,11 @@ def relax(
         kick: Added to the field part of the state first (a bifurcation's critical mode).
         abort: Collective, after every accepted step: a message ends the relaxation there
             (e.g. the cavity inflating without bound under pressure control).
+        escape: Collective: the current state's most unstable mode scaled to the given
+            amplitude (mm). Where the flow comes to rest on an unstable equilibrium (a saddle:
+            a kick along a direction that does not grow, or the flow's steps turning into
+            Newton's method next to it), the state is kicked along that mode, on the side of
+            lower Pi, with twice the amplitude each time (at most :data:`MAX_ESCAPES` times).
     """
     comm = problem.comm
     system = problem.system
@@ -210,8 +240,13 @@ def relax(
     x_start = problem.get_state()
     x = x_start.copy()
     if kick is not None:
-        x[: len(kick)] += kick
+        x = _downhill(problem, x, kick, energy)
     problem.set_state(x)
+    # Backward Euler with sigma below the negative curvature |lambda| of a saddle's unstable
+    # mode jumps onto the saddle (Newton's method converges to the nearest equilibrium):
+    # after the flow came to rest on one, sigma stays above a floor that grows with each
+    # escape and does not decay.
+    escapes, escape_floor = 0, 0.0
     sigma = settings.initial_shift
     # Below the most negative eigenvalue of K (M metric) the step problem is not convex and
     # Newton fails or finds a saddle: the smallest failing sigma is remembered (floor) and
@@ -263,7 +298,7 @@ def relax(
             info(
                 comm,
                 f"    pseudo-time step {steps} rejected: sigma = {sigma:.3g}, "
-                + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else f"Newton: {result.reason}"),
+                + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else _newton_story(result)),
             )
             problem.set_state(x_k)
             floor = max(floor, 2.0 * sigma)
@@ -294,12 +329,13 @@ def relax(
         # sigma follows the motion (~max_move per step while the shell travels), not below
         # the floor, which decays so that a stiffening landing basin is felt.
         floor *= 0.9
-        sigma = max(floor, sigma * min(4.0, max(0.5, pushed / settings.max_move)))
+        sigma = max(floor, escape_floor, sigma * min(4.0, max(0.5, pushed / settings.max_move)))
         since_try += 1
         # Try to land once the flow slows down after it has left the start (or late).
         left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
         slow = move < settings.landing_move * settings.max_move
-        if slow and since_try >= 2 and (left or steps >= 30):
+        resting = move < 1e-3 * settings.landing_move * settings.max_move
+        if slow and since_try >= 2 and (left or resting or steps >= 30):
             since_try = 0
             x_flow = problem.get_state()
             term.shift.value = 0.0
@@ -314,6 +350,21 @@ def relax(
                 if is_stable():
                     landed = True
                     break
+                if escape is not None and escapes < MAX_ESCAPES:
+                    # At rest on a saddle: leave it along its most unstable mode.
+                    amplitude = settings.perturbation * 2.0**escapes
+                    mode = escape(amplitude)
+                    escape_floor = settings.initial_shift * 3.0**escapes
+                    escapes += 1
+                    if mode is not None:
+                        info(
+                            comm,
+                            f"    on an unstable equilibrium: kicked {amplitude:.3g} mm along "
+                            f"its most unstable mode, sigma >= {escape_floor:.3g} from here",
+                        )
+                        problem.set_state(_downhill(problem, problem.get_state(), mode, energy))
+                        sigma, floor, velocity, pi_k = escape_floor, 0.0, None, math.inf
+                        continue
             problem.set_state(x_flow)
     term.shift.value = 0.0
     step_tolerances(False)

@@ -34,6 +34,8 @@ class StepSettings:
         growth: Step multiplier after an easy step.
         cut: Step multiplier after a failed step.
         easy_iterations: A step that converged in at most this many iterations is easy.
+        easy_jacobians: With Jacobian reuse (a chord iteration costs ~1/15 of a Newton one),
+            a step that needed at most this many fresh Jacobians is easy instead.
         extrapolation_order: 0 (previous state), 1 (secant) or 2 (quadratic) predictor.
         jump_guard: If set, a converged step whose Newton correction moved the displacement
             by more than this x the predictor's own move and more than ``jump_floor`` (max
@@ -49,10 +51,22 @@ class StepSettings:
     growth: float = 1.5
     cut: float = 0.5
     easy_iterations: int = 4
+    easy_jacobians: int = 2
     extrapolation_order: int = 2
     jump_guard: float | None = None
     jump_floor: float = 0.05
     bridge_gas: bool = True
+
+
+def is_easy(system, result, easy_iterations: int, easy_jacobians: int) -> bool:
+    """Whether a converged solve was easy enough for the next step to grow.
+
+    Counted in fresh Jacobians (LU factorisations, the cost) when ``system`` reuses them,
+    in Newton iterations otherwise.
+    """
+    if system.reuse_ratio > 0.0:
+        return result.extra["jacobians"] <= easy_jacobians
+    return result.iterations <= easy_iterations
 
 
 @dataclass
@@ -204,7 +218,7 @@ class PathFollower:
                     c += dc
                     history = [*history[-2:], (c, pb.get_state())]
                     self._record(path, control, result.iterations, wall, c == target)
-                    if result.iterations <= s.easy_iterations:
+                    if is_easy(pb.system, result, s.easy_iterations, s.easy_jacobians):
                         step = min(max_step, step * s.growth)
                     if stop_when is not None and stop_when():
                         path.status = "stopped_by_condition"

@@ -43,6 +43,7 @@ class SphereCase:
         size: Mesh size h.
         order: Displacement degree = geometry order (1 or 2).
         formulation: ``"displacement"`` or ``"mixed"``.
+        pressure_element: Solid pressure of the mixed formulation, ``"P1"`` or ``"P0"``.
         steps: Number of equal steps of the control parameter.
         control: ``"volume"`` (0 .. V_max), ``"pressure"`` (0 .. p_max) or ``"gas"``.
         volume_ratio: V_max / V0 for volume control.
@@ -61,6 +62,7 @@ class SphereCase:
     size: float = 0.1
     order: int = 2
     formulation: str = "mixed"
+    pressure_element: str = "P1"
     steps: int = 30
     control: str = "volume"
     volume_ratio: float = 3.5
@@ -127,7 +129,10 @@ def build_problem(
         dirichlet=[(SYM_X, [0]), (SYM_Y, [1]), (SYM_Z, [2])],
         control=control,
         formulation=Formulation(
-            kind=case.formulation, degree=case.order, quadrature_degree=case.quadrature_degree
+            kind=case.formulation,
+            degree=case.order,
+            pressure_element=case.pressure_element,
+            quadrature_degree=case.quadrature_degree,
         ),
         symmetry_factor=8.0,
         snes_options=snes_options,
