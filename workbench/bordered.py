@@ -168,6 +168,7 @@ class BorderedSystem:
         self.max_jacobians = 0
         self._norms: list[float] = []  # residual norms of the current solve
         self._fresh: list[bool] = []  # per iteration: was the Jacobian rebuilt
+        self._steps: list[float] = []  # per iteration: norm of the update taken
 
         # Set by the owner of the physics (see workbench.problem.CavityProblem.attach).
         self.evaluate_residual: Callable[[PETSc.Vec], None] | None = None
@@ -289,6 +290,8 @@ class BorderedSystem:
         """SNES's default test (atol, rtol, NaN) plus the fail-fast count of fresh Jacobians."""
         fnorm = norms[2]
         self._norms.append(fnorm)
+        if its > 0:  # the norm of the update the iteration took (after its line search)
+            self._steps.append(float(norms[1]))
         rtol, atol, _, _ = snes.getTolerances()
         reason = PETSc.SNES.ConvergedReason
         if not np.isfinite(fnorm):
@@ -321,7 +324,7 @@ class BorderedSystem:
                 if attempt:  # retry as plain Newton from the same guess
                     self.reuse_ratio = 0.0
                     guess.copy(self.x)
-                self._norms, self._fresh = [], []
+                self._norms, self._fresh, self._steps = [], [], []
                 self.snes.solve(None, self.x)
                 reason = self.snes.getConvergedReason()
                 its += self.snes.getIterationNumber()
@@ -341,7 +344,11 @@ class BorderedSystem:
         self.timings.solves += 1
         name = _REASONS.get(reason, str(reason))
         self.update_state(self.x)
-        extra = {"jacobians": sum(self._fresh), "history": list(self._norms)}
+        extra = {
+            "jacobians": sum(self._fresh),
+            "history": list(self._norms),
+            "updates": list(self._steps),
+        }
         return SolveResult(converged, name, its, float(fnorm), extra)
 
     def destroy(self) -> None:

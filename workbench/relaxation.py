@@ -41,7 +41,7 @@ from mpi4py import MPI
 from workbench.config import check_choice, check_keys, check_range
 from workbench.log import info
 
-METRICS = ("stiffness", "mass")
+METRICS = ("stiffness", "elastic", "mass")
 
 
 @dataclass
@@ -54,7 +54,8 @@ class RelaxationSettings:
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
-        metric: ``"stiffness"`` or ``"mass"``: the flow's metric (:class:`RelaxationTerm`).
+        metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
+            (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
             only the landing is solved to the scene's tolerances).
         momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
@@ -102,7 +103,8 @@ class RelaxationTerm:
 
     D is the metric of the flow (``metric``): ``"stiffness"``, the initial shear stiffness
     a(w, v) = integral of 2 mu dev eps(w) : dev eps(v) dX (the region stiffness included; sigma is
-    dimensionless, as a stiffness-proportional Rayleigh damping beta K_0 would be), or
+    dimensionless, as a stiffness-proportional Rayleigh damping beta K_0 would be),
+    ``"elastic"``, the same plus the bulk part kappa div w div v (the whole initial stiffness), or
     ``"mass"``, the unit-density mass matrix integral of w . v dX (sigma in MPa/mm^2). In the
     stiffness metric a stiff region (the tip disc) and a soft flank move on the same pseudo-time
     scale; in the mass metric a stiff, localized mode has a huge eigenvalue and forces a huge
@@ -136,9 +138,14 @@ class RelaxationTerm:
             e = ufl.sym(ufl.grad(z))
             return e - ufl.tr(e) / gdim * ufl.Identity(gdim)
 
-        # sigma a(u - u_k, v), a the initial shear stiffness (no bulk part: no locking).
+        # sigma a(u - u_k, v), a the initial shear stiffness (no bulk part: no locking) ...
         mu = ctx.material.mu
-        return self.shift * 2.0 * mu * ufl.inner(dev_strain(w), dev_strain(v)) * ctx.dx
+        a = 2.0 * mu * ufl.inner(dev_strain(w), dev_strain(v))
+        if self.metric == "elastic":
+            # ... or the whole initial elastic stiffness: + kappa div w div v, so that the
+            # flow cannot move along volume-changing modes the solid pressure leaves free.
+            a = a + ctx.material.kappa * ufl.div(w) * ufl.div(v)
+        return self.shift * a * ctx.dx
 
 
 @dataclass
@@ -196,10 +203,11 @@ def _downhill(problem, x: np.ndarray, kick: np.ndarray, energy: Callable[[], flo
 def _newton_story(result) -> str:
     """Why a solve failed, with its residual history (first, smallest, last |F|)."""
     h = result.extra.get("history") or [math.nan]
+    updates = " ".join(f"{x:.2g}" for x in result.extra.get("updates", []))
     return (
         f"Newton: {result.reason}, {result.iterations} its, "
         f"{result.extra.get('jacobians', '-')} LUs, |F| {h[0]:.3g} -> min {min(h):.3g}, "
-        f"last {h[-1]:.3g}"
+        f"last {h[-1]:.3g}, |du| [{updates}]"
     )
 
 
