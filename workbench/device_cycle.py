@@ -232,6 +232,7 @@ class DeviceCycleRunner:
                 # Locate the loss of stability between the last stable state and this one.
                 x_lo, c_lo, located = x_stable, c_stable, False
                 folded = None
+                continuous = False  # x_hi reached from a stable state by the walker
                 # Each midpoint is reached from the stable end by the step control (no
                 # recording): a single Newton solve from there may not converge.
                 walker = PathFollower(
@@ -260,7 +261,25 @@ class DeviceCycleRunner:
                     if stable:
                         x_lo, c_lo, located = pb.get_state(), c_mid, True
                     else:
-                        x_hi, c_hi = pb.get_state(), c_mid
+                        x_hi, c_hi, continuous = pb.get_state(), c_mid, True
+                if folded is None and not continuous:
+                    # Every midpoint was stable: is the unstable state at c_hi on this branch
+                    # at all? Walk there from the last stable midpoint.
+                    control.target = c_lo
+                    pb.set_state(x_lo)
+                    if walker.follow([c_hi]).status != "complete":
+                        folded = (pb.get_state(), float(control.target))
+                    elif self._stable_now(device):
+                        info(
+                            self.comm,
+                            f"  {device} = {c_hi:.6g}: the branch is still stable there (the "
+                            "step had jumped onto an unstable branch); going on from it",
+                        )
+                        positions.append(self._record_here(device))
+                        x_before, first_step = x_lo, 0.25 * max_step
+                        continue
+                    else:
+                        x_hi = pb.get_state()
                 if folded is not None:
                     kind = "limit point"
                     x_fold, c_fold = folded

@@ -51,6 +51,9 @@ class RelaxationSettings:
     Attributes:
         max_move: Largest displacement increment of one pseudo-time step (mm, max norm).
         initial_shift: First sigma (MPa/mm^2 = N/mm^4 with unit density).
+        min_shift: sigma never drops below this (0: no bound). The step problem
+            Pi + sigma/2 |u - u_k|_D^2 is convex only for sigma above the most negative
+            curvature of Pi, so a bound keeps Newton in its basin at the price of more steps.
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
@@ -65,6 +68,7 @@ class RelaxationSettings:
 
     max_move: float = 0.25
     initial_shift: float = 1e-2
+    min_shift: float = 0.0
     max_steps: int = 200
     landing_move: float = 0.05
     perturbation: float = 0.02
@@ -81,6 +85,7 @@ class RelaxationSettings:
             initial_shift=check_range(
                 f"{name}.initial_shift", d.get("initial_shift", 1e-2), 0, 1e6, low_open=True
             ),
+            min_shift=check_range(f"{name}.min_shift", d.get("min_shift", 0.0), 0, 1e6),
             max_steps=int(check_range(f"{name}.max_steps", d.get("max_steps", 200), 1, 100000)),
             landing_move=check_range(
                 f"{name}.landing_move", d.get("landing_move", 0.05), 0, 1, low_open=True
@@ -255,7 +260,7 @@ def relax(
     # after the flow came to rest on one, sigma stays above a floor that grows with each
     # escape and does not decay.
     escapes, escape_floor = 0, 0.0
-    sigma = settings.initial_shift
+    sigma = max(settings.initial_shift, settings.min_shift)
     # Below the most negative eigenvalue of K (M metric) the step problem is not convex and
     # Newton fails or finds a saddle: the smallest failing sigma is remembered (floor) and
     # approached again only slowly.
@@ -337,7 +342,12 @@ def relax(
         # sigma follows the motion (~max_move per step while the shell travels), not below
         # the floor, which decays so that a stiffening landing basin is felt.
         floor *= 0.9
-        sigma = max(floor, escape_floor, sigma * min(4.0, max(0.5, pushed / settings.max_move)))
+        sigma = max(
+            settings.min_shift,
+            floor,
+            escape_floor,
+            sigma * min(4.0, max(0.5, pushed / settings.max_move)),
+        )
         since_try += 1
         # Try to land once the flow slows down after it has left the start (or late).
         left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
