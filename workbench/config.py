@@ -39,13 +39,24 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     return result
 
 
+OPEN_TABLES = ("petsc",)
+"""Tables whose keys are free (PETSc options: PETSc itself checks them)."""
+
+
 def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """Return a copy of ``tree`` with dotted-key ``overrides`` applied; unknown keys are errors."""
+    """Return a copy of ``tree`` with dotted-key ``overrides`` applied; unknown keys are errors.
+
+    Inside an :data:`OPEN_TABLES` table (e.g. ``solver.petsc``) a new key is added instead.
+    """
     out = copy.deepcopy(dict(tree))
     for dotted, value in overrides.items():
         node = out
         parts = dotted.split(".")
         for i, part in enumerate(parts):
+            leaf_of_open = i == len(parts) - 1 and i > 0 and parts[i - 1] in OPEN_TABLES
+            if isinstance(node, dict) and part not in node and leaf_of_open:
+                node[part] = value
+                break
             if not isinstance(node, dict) or part not in node:
                 where = ".".join(parts[:i]) or "<top level>"
                 known = sorted(node) if isinstance(node, dict) else []

@@ -194,7 +194,9 @@ class DeviceCycleRunner:
             show_progress=False,
         )
         positions = cycle[f"{phase}_positions"]
-        first_step = None
+        # A leg starts small (the predictor has no history yet, so the jump guard cannot
+        # act): a full first step from rest converged onto another branch once.
+        first_step = 0.1 * max_step
         snaps = 0
         x_before = None  # the stable state before x_stable (the secant at a limit point)
         while True:
