@@ -37,6 +37,8 @@ def test_reference_scene_resolves():
         ("snap.max_move=-1.0", "snap.max_move"),
         ("snap.momentum=1.0", "snap.momentum"),
         ("snap.speed=1.0", "snap.speed"),
+        ("snap.min_shift=-1.0", "snap.min_shift"),
+        ("snap.metric='l2'", "snap.metric"),
     ],
 )
 def test_bad_values_are_named(override, message):
