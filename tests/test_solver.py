@@ -4,16 +4,18 @@ Octant of A = 1, B = 1.1 (mm), mu = 1 MPa; pressure maximum at V/V0 = 2.90, P = 
 """
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from petsc4py import PETSc
 
+from workbench.bordered import SolveResult
 from workbench.cavity import GasControl, VolumeControl
 from workbench.config import SettingsError
 from workbench.exact import thick_sphere_pressure
 from workbench.problem import Formulation
-from workbench.stepping import PathFollower
+from workbench.stepping import PathFollower, is_easy
 from workbench.verify_sphere import SphereCase, build_problem, run_sphere
 
 V0 = 4.0 / 3.0 * math.pi
@@ -169,3 +171,16 @@ def test_volume_target_unreachable_stops_cleanly(comm):
     assert np.isfinite(problem.cavity_pressure())
     assert isinstance(problem.system.snes, PETSc.SNES)
     assert isinstance(problem.control, VolumeControl)
+
+
+def test_a_step_is_easy_by_fresh_jacobians_under_reuse_and_by_iterations_without():
+    # With Jacobian reuse a chord iteration costs ~1/15 of a Newton one: a 6-iteration solve
+    # with 2 fresh Jacobians is easy (the step grows), one with 3 is not; without reuse the
+    # iteration count decides.
+    reuse, plain = SimpleNamespace(reuse_ratio=0.5), SimpleNamespace(reuse_ratio=0.0)
+    chord = SolveResult(True, "CONVERGED_FNORM_RELATIVE", 6, 1e-12, {"jacobians": 2})
+    costly = SolveResult(True, "CONVERGED_FNORM_RELATIVE", 6, 1e-12, {"jacobians": 3})
+    assert is_easy(reuse, chord, easy_iterations=4, easy_jacobians=2)
+    assert not is_easy(reuse, costly, easy_iterations=4, easy_jacobians=2)
+    assert not is_easy(plain, chord, easy_iterations=4, easy_jacobians=2)
+    assert is_easy(plain, SolveResult(True, "", 4, 0.0), easy_iterations=4, easy_jacobians=2)
