@@ -59,8 +59,7 @@ def inflate(comm: MPI.Comm, label: str, overrides: list[str], volume: float = VO
     t0 = time.perf_counter()
     model = ActuatorModel(comm, settings)
     pb = model.problem
-    if settings.jacobian_reuse > 0.0 or settings.max_jacobians:
-        pb.system.enable_jacobian_reuse(settings.jacobian_reuse, settings.max_jacobians)
+    model.enable_jacobian_reuse()
     v0 = model.rest_volume
     n = max(SAMPLES, int(round(SAMPLES * volume / VOLUME)))
     samples = v0 + volume * np.arange(1, n + 1) / n

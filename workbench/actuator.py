@@ -387,6 +387,12 @@ class ActuatorModel:
         self._frames: list[np.ndarray] = []
         self._p1 = None
 
+    def enable_jacobian_reuse(self) -> None:
+        """Apply the scene's ``[solver]`` Jacobian reuse and fail-fast settings (if any)."""
+        s = self.settings
+        if s.jacobian_reuse > 0.0 or s.max_jacobians:
+            self.problem.system.enable_jacobian_reuse(s.jacobian_reuse, s.max_jacobians)
+
     def sync_displacement(self) -> None:
         """Copy the displacement part of the state into :attr:`u`."""
         self.u.x.array[:] = self.problem.state.x.array[self._u_map]
@@ -473,8 +479,7 @@ def trace(
     device_method = settings.method == "device"
     model = ActuatorModel(comm, settings, relaxation=device_method)
     pb = model.problem
-    if settings.jacobian_reuse > 0.0 or settings.max_jacobians:
-        pb.system.enable_jacobian_reuse(settings.jacobian_reuse, settings.max_jacobians)
+    model.enable_jacobian_reuse()
     v0 = model.rest_volume
     records: list[dict] = []
     timing = {"stability": 0.0, "jacobians": 0}
