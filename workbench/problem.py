@@ -46,8 +46,9 @@ class Formulation:
         degree: Displacement degree k (1 or 2).
         pressure_element: Solid pressure p_s of the mixed formulation: ``"P1"`` (continuous
             P_{k-1}, Taylor-Hood) or ``"P0"`` (one constant per cell, P2-P0: every cell's mean
-            J is constrained; on a single layer of cells through a shell, where Taylor-Hood lets
-            J oscillate from cell to cell, see docs/snaps.md).
+            J is constrained). Measured on the dome (README, "Convergence of the inflation"):
+            P2-P0 is too soft on thin shells (28 % on one layer, 6 % on two), since one
+            constant per cell cannot follow p_s through the thickness in bending.
         quadrature_degree: Volume quadrature degree (default 2k - 1 mixed, 2k displacement); the
             automatic degree of J^(-2/3) on curved cells explodes, so it is always explicit.
         surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
