@@ -130,15 +130,19 @@ def merge(volume: float = VOLUME) -> None:
     """The full table from the subsets' files (each fidelity from its newest run)."""
     stem = "thickness" + (f"-V{volume:g}" if volume != VOLUME else "")
     found = {}
-    files = sorted(RESULTS.glob(f"{stem}-*.json"), key=lambda f: f.stat().st_mtime)
-    for path in files:
-        payload = json.loads(path.read_text())
+    payloads = [
+        (path.name, json.loads(path.read_text())) for path in RESULTS.glob(f"{stem}-*.json")
+    ]
+    # Newest run last, by the date each file records (a checkout's file times are all alike).
+    payloads.sort(key=lambda item: (item[1]["machine"]["date"], item[0]))
+    for name, payload in payloads:
         if payload.get("volume_mm3") != volume:
             continue
         for row in payload["rows"]:
-            found[row["label"]] = (row, path.name, payload["machine"])
-    rows = [found[label][0] for label, _ in FIDELITIES if label in found]
-    sources = {label: {"file": f, "machine": m} for label, (_, f, m) in found.items()}
+            found[row["label"]] = (row, name, payload["machine"])
+    labels = [label for label, _ in FIDELITIES if label in found]
+    rows = [found[label][0] for label in labels]
+    sources = {label: {"file": found[label][1], "machine": found[label][2]} for label in labels}
     report(MPI.COMM_WORLD, rows, stem, {"volume_mm3": volume, "merged_from": sources})
 
 
