@@ -40,6 +40,7 @@ FIDELITIES = [
     ),
     ("P2-P1 k200 h0.5 L1", ["mesh.size=0.5", "material.kappa_over_mu=200"]),
     ("P2-P1 k50 h0.5 L1", ["mesh.size=0.5", "material.kappa_over_mu=50"]),
+    ("P2-P1 unsplit h0.5 L1", ["mesh.size=0.5", "material.split=none"]),
     ("P2-P0 h0.5 L1", ["mesh.size=0.5", "model.pressure_element=P0"]),
     ("P2-P1 h0.5 L2", ["mesh.size=0.5", "mesh.layers=2"]),
     ("P2-P0 h0.5 L2", ["mesh.size=0.5", "mesh.layers=2", "model.pressure_element=P0"]),

@@ -39,6 +39,7 @@ def test_reference_scene_resolves():
         ("snap.speed=1.0", "snap.speed"),
         ("snap.min_shift=-1.0", "snap.min_shift"),
         ("snap.metric='l2'", "snap.metric"),
+        ("material.split='flory'", "material.split"),
     ],
 )
 def test_bad_values_are_named(override, message):

@@ -71,6 +71,17 @@ def test_cellwise_solid_pressure_p2_p0_matches_the_exact_sphere(comm):
     assert r["energy_balance_error"] <= 1e-4
 
 
+def test_unsplit_neo_hookean_matches_the_exact_sphere(comm):
+    # material split "none" (W_dev = mu/2 (tr C - 3 - 2 ln J)), P2-P1, kappa/mu = 1e6, h = 0.4,
+    # 30 steps: the exact solution is the incompressible limit of both splits. Measured: max
+    # error 2.81e-4 (isochoric 2.80e-4), energy balance 2.4e-5 (both).
+    case = SphereCase(size=0.4, split="none", kappa_over_mu=1e6, steps=30)
+    r = run_sphere(comm, case, show_progress=False)
+    assert r["status"] == "complete"
+    assert r["max_abs_relative_error"] <= 4e-4
+    assert r["energy_balance_error"] <= 1e-4
+
+
 def test_pressure_control_matches_volume_control_and_stops_at_the_maximum(comm):
     case = SphereCase(size=0.3, control="pressure", pressure_ratio=1.1, steps=11)
     r = run_sphere(comm, case, show_progress=False)

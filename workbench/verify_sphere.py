@@ -26,7 +26,7 @@ from workbench import exact
 from workbench.cavity import GasControl, PressureControl, VolumeControl
 from workbench.config import check_choice, check_range
 from workbench.log import info
-from workbench.materials import NeoHookean
+from workbench.materials import SPLITS, NeoHookean
 from workbench.problem import CavityProblem, Formulation
 from workbench.stepping import PathFollower, StepSettings
 
@@ -44,6 +44,8 @@ class SphereCase:
         order: Displacement degree = geometry order (1 or 2).
         formulation: ``"displacement"`` or ``"mixed"``.
         pressure_element: Solid pressure of the mixed formulation, ``"P1"`` or ``"P0"``.
+        split: The neo-Hookean energy's split, ``"isochoric"`` or ``"none"``
+            (:class:`workbench.materials.NeoHookean`).
         steps: Number of equal steps of the control parameter.
         control: ``"volume"`` (0 .. V_max), ``"pressure"`` (0 .. p_max) or ``"gas"``.
         volume_ratio: V_max / V0 for volume control.
@@ -63,6 +65,7 @@ class SphereCase:
     order: int = 2
     formulation: str = "mixed"
     pressure_element: str = "P1"
+    split: str = "isochoric"
     steps: int = 30
     control: str = "volume"
     volume_ratio: float = 3.5
@@ -79,6 +82,7 @@ class SphereCase:
         check_range("sphere.size", self.size, 0.0, self.outer_radius, low_open=True)
         check_choice("sphere.order", self.order, (1, 2))
         check_choice("sphere.formulation", self.formulation, ("displacement", "mixed"))
+        check_choice("sphere.split", self.split, SPLITS)
         check_range("sphere.steps", self.steps, 2, 10000)
         check_choice("sphere.control", self.control, ("volume", "pressure", "gas"))
         check_range("sphere.volume_ratio", self.volume_ratio, 1.0, 10.0, low_open=True)
@@ -119,7 +123,7 @@ def build_problem(
             dead_volume=case.dead_volume_ratio * v0,
         ),
     }[case.control]()
-    material = NeoHookean(mu=case.mu, kappa=case.kappa_over_mu * case.mu)
+    material = NeoHookean(mu=case.mu, kappa=case.kappa_over_mu * case.mu, split=case.split)
     problem = CavityProblem(
         comm,
         mesh_data.mesh,
