@@ -72,6 +72,24 @@ def write_json(name: str, payload: dict) -> Path:
     return path
 
 
+def newest_rows(stem: str, accept=lambda payload: True) -> dict[str, tuple[dict, str, dict]]:
+    """Rows of ``results/STEM-*.json`` (subset runs) by label, each from the newest run.
+
+    Newest by the date each file records (a fresh checkout's file times are all alike); files
+    whose payload ``accept`` rejects are skipped. Returns ``{label: (row, file, machine)}``.
+    """
+    payloads = [
+        (path.name, json.loads(path.read_text())) for path in RESULTS.glob(f"{stem}-*.json")
+    ]
+    payloads.sort(key=lambda item: (item[1]["machine"]["date"], item[0]))
+    found = {}
+    for name, payload in payloads:
+        if accept(payload):
+            for row in payload["rows"]:
+                found[row["label"]] = (row, name, payload["machine"])
+    return found
+
+
 def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     """A plain-text table; ``columns`` are (key, header, format)."""
     head = [h for _, h, _ in columns]

@@ -11,14 +11,13 @@ Writes ``benchmarks/results/thickness.json`` and prints a table.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
 
-from benchmarks.common import RESULTS, machine, table, write_json
+from benchmarks.common import machine, newest_rows, table, write_json
 from workbench.actuator import ActuatorModel, ActuatorSettings
 from workbench.commands.run import load_scene
 from workbench.stepping import PathFollower, StepSettings
@@ -130,17 +129,7 @@ def main(labels: list[str] | None = None, volume: float = VOLUME) -> None:
 def merge(volume: float = VOLUME) -> None:
     """The full table from the subsets' files (each fidelity from its newest run)."""
     stem = "thickness" + (f"-V{volume:g}" if volume != VOLUME else "")
-    found = {}
-    payloads = [
-        (path.name, json.loads(path.read_text())) for path in RESULTS.glob(f"{stem}-*.json")
-    ]
-    # Newest run last, by the date each file records (a checkout's file times are all alike).
-    payloads.sort(key=lambda item: (item[1]["machine"]["date"], item[0]))
-    for name, payload in payloads:
-        if payload.get("volume_mm3") != volume:
-            continue
-        for row in payload["rows"]:
-            found[row["label"]] = (row, name, payload["machine"])
+    found = newest_rows(stem, lambda payload: payload.get("volume_mm3") == volume)
     labels = [label for label, _ in FIDELITIES if label in found]
     rows = [found[label][0] for label in labels]
     sources = {label: {"file": found[label][1], "machine": found[label][2]} for label in labels}
