@@ -14,8 +14,14 @@ from workbench.actuator import ActuatorSettings, run_scene, trace
 from workbench.cavity import PressureControl
 from workbench.commands.run import load_scene
 
+# These tests were measured with the isochoric split (material.split), which is accurate on
+# this coarse cap (mesh 1.0 = 2.5 t): its path bifurcates at 139.2 mbar (mesh 0.6: 139.3).
+# Without the split the same mesh is too stiff, 149.7 mbar (mesh 0.6: 139.6), and under volume
+# control the cap tilts smoothly instead of snapping at its fold.
 SMALL = [
     "loading.method=path",
+    "loading.devices=['pressure', 'volume', 'gas']",
+    "material.split=isochoric",
     "geometry.s=0.0",
     "geometry.t=0.4",
     "geometry.chamber_clearance=0.5",
@@ -95,7 +101,7 @@ def test_pressure_control_reproduces_the_traced_stable_branch():
     # Pressure-controlled solves at pressures of the traced path (before its maximum) land on
     # the traced volumes to solver tolerance: the arc-length path is the equilibrium path.
     settings = ActuatorSettings.from_scene(
-        load_scene("studies/scenes/eccentric_dome.toml", [*SMALL[:5], "loading.volume_change=8"])
+        load_scene("studies/scenes/eccentric_dome.toml", [*SMALL, "loading.volume_change=8"])
     )
     settings.frames = False
     settings.stability = False
@@ -152,7 +158,7 @@ def test_branch_switching_follows_the_tilting_mode_of_the_concentric_dome(small_
 
 # The device method: the volume-controlled cycle stepped under volume control, snaps relaxed.
 DEVICE = [
-    *[o for o in SMALL if o != "loading.method=path"],
+    *[o for o in SMALL if not o.startswith(("loading.method", "loading.devices"))],
     "loading.method=device",
     "loading.devices=['volume']",
     "stability.mirror=false",
