@@ -280,7 +280,8 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
             continue  # QoIs of a broken path are not results
         for q, var in qoi_vars.items():
             device, _, key = q.rpartition(":")
-            source = summary["devices"][device] if device else summary
+            # A device the scene did not run (loading.devices) has no QoIs: NaN.
+            source = summary["devices"].get(device, {}) if device else summary
             value = source.get(key)
             floats[var][i] = np.nan if value is None else value
             estimate = (source.get("error_estimate") or {}).get(key)
