@@ -58,24 +58,25 @@ def test_error_decreases_under_refinement(comm):
     assert errors[1] < 2e-5
 
 
-def test_cellwise_solid_pressure_p2_p0_matches_the_exact_sphere(comm):
-    # P2-P0 (one p_s per cell), kappa/mu = 1e6, h = 0.4, 30 steps. Measured: max error
-    # 2.81e-4 (P2-P1: 2.80e-4), energy balance 2.4e-5. At the exact maximum the cellwise
-    # pressure is less accurate (10 steps: 1.9e-4 at h = 0.4 and 2.1e-4 at h = 0.1, P2-P1
-    # 6e-6 and 1e-6): the octant has one cell through the wall, and one constant per cell
-    # cannot follow the through-thickness variation of the exact pressure.
-    case = SphereCase(size=0.4, pressure_element="P0", kappa_over_mu=1e6, steps=30)
-    r = run_sphere(comm, case, show_progress=False)
-    assert r["status"] == "complete"
-    assert r["max_abs_relative_error"] <= 4e-4
-    assert r["energy_balance_error"] <= 1e-4
-
-
-def test_unsplit_neo_hookean_matches_the_exact_sphere(comm):
-    # material split "none" (W_dev = mu/2 (tr C - 3 - 2 ln J)), P2-P1, kappa/mu = 1e6, h = 0.4,
-    # 30 steps: the exact solution is the incompressible limit of both splits. Measured: max
-    # error 2.81e-4 (isochoric 2.80e-4), energy balance 2.4e-5 (both).
-    case = SphereCase(size=0.4, split="none", kappa_over_mu=1e6, steps=30)
+@pytest.mark.parametrize(
+    "variant",
+    [
+        # P2-P0 (one p_s per cell). Measured: max error 2.81e-4 (P2-P1: 2.80e-4), energy
+        # balance 2.4e-5. At the exact maximum the cellwise pressure is less accurate (10 steps:
+        # 1.9e-4 at h = 0.4 and 2.1e-4 at h = 0.1, P2-P1 6e-6 and 1e-6): the octant has one cell
+        # through the wall, and one constant per cell cannot follow the through-thickness
+        # variation of the exact pressure.
+        {"pressure_element": "P0"},
+        # P2-P1 without the isochoric split (W_dev = mu/2 (tr C - 3 - 2 ln J)): the exact
+        # solution is the incompressible limit of both splits. Measured: max error 2.81e-4
+        # (split: 2.80e-4), energy balance 2.4e-5 (both).
+        {"split": "none"},
+    ],
+    ids=["P2-P0", "unsplit"],
+)
+def test_mixed_variants_match_the_exact_sphere(comm, variant):
+    # kappa/mu = 1e6, h = 0.4, 30 steps along the volume-controlled path.
+    case = SphereCase(size=0.4, kappa_over_mu=1e6, steps=30, **variant)
     r = run_sphere(comm, case, show_progress=False)
     assert r["status"] == "complete"
     assert r["max_abs_relative_error"] <= 4e-4
