@@ -1,75 +1,106 @@
-"""Actuator benchmark: the reference scene on a mesh ladder, QoIs against the finest run.
+"""Actuator benchmark: the reference scene's whole cycle on a fidelity ladder, QoIs vs the finest.
 
-``python -m benchmarks actuator`` writes ``benchmarks/results/actuator.json`` and prints, per
-fidelity, wall time (and its split: mesh, path, Jacobian assembly, LU factorisations and solves,
-stability probes), dofs, states, Newton iterations, fresh Jacobians and each quantity of interest
-with its relative difference from the finest run. The default fidelity of the scene (and of
-``make demo``) is the cheapest one whose QoIs are all within :data:`TOLERANCE` of the finest.
-Runs as many ranks as it is started with (``mpirun -n 2 python -m benchmarks actuator``).
+``python -m benchmarks actuator`` runs every fidelity (each a complete volume-controlled device
+cycle, ``loading.method = "device"``, into ``out/bench-actuator/LABEL``) and writes
+``benchmarks/results/actuator.json``: per fidelity wall time (and its split: mesh, stepping,
+relaxed snaps, Jacobian assembly, LU factorisations and solves, stability probes), dofs, states,
+Newton iterations, fresh Jacobians and each quantity of interest with its relative difference
+from the reference (finest) run. The default fidelity of the scene (and of ``make demo``) is the
+cheapest one whose QoIs are all within :data:`TOLERANCE` of the reference.
+
+``python -m benchmarks.actuator LABEL ...`` runs a subset (stored as ``actuator-LABELS.json``),
+``--from LABEL=DIR`` takes a row from a finished ``workbench run`` folder whose resolved scene is
+the label's (checked key by key), and ``--merge`` rebuilds ``actuator.json`` from the subsets.
+Runs as many ranks as it is started with (``mpirun -n 2 python -m benchmarks.actuator``).
 """
 
 from __future__ import annotations
 
-import time
+import json
 from pathlib import Path
 
 from mpi4py import MPI
 
-from benchmarks.common import machine, table, write_json
-from workbench.actuator import QOI_KEYS, ActuatorSettings, summarize, trace
+from benchmarks.common import machine, newest_rows, table, write_json
+from workbench.actuator import QOI_KEYS, run_scene
 from workbench.commands.run import load_scene
 
 SCENE = Path(__file__).resolve().parents[1] / "studies" / "scenes" / "eccentric_dome.toml"
-# mesh.size <= 2.5 t = 0.5 mm is the coarsest one P2 layer admits (geometry validation).
-FIDELITIES = [
-    ("h0.5", ["mesh.size=0.5"]),
-    ("h0.4", ["mesh.size=0.4"]),
-    ("h0.3", ["mesh.size=0.3"]),
+OUT = Path("out") / "bench-actuator"
+COMMON = [
+    "loading.method=device",
+    "loading.devices=['volume']",
+    "stability.mirror=false",
+    "outputs.fields=false",
+    "outputs.frames=false",
 ]
-TOLERANCE = 0.02  # relative difference from the finest run (the issue's 2 %)
+# mesh.size <= 2.5 t = 0.5 mm is the coarsest one P2 layer admits (geometry validation). The
+# last row is the reference of the differences.
+FIDELITIES = [
+    ("P2-P1 h0.5 L1", ["mesh.size=0.5"]),
+    ("P2-P1 h0.5 L2", ["mesh.size=0.5", "mesh.layers=2"]),
+    ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
+    ("P2-P1 h0.35 L2", ["mesh.size=0.35", "mesh.layers=2"]),
+]
+TOLERANCE = 0.02  # relative difference from the reference run (the issue's 2 %)
 
 
-def run_fidelity(label: str, overrides: list[str]) -> dict:
-    """Trace the scene with ``overrides`` (fields and pictures off); one table row."""
-    comm = MPI.COMM_WORLD
-    settings = ActuatorSettings.from_scene(load_scene(SCENE, overrides))
-    settings.fields = settings.frames = False
-    load = _load_average()
-    t0 = time.perf_counter()
-    result = trace(comm, settings, show_progress=False)
-    wall = time.perf_counter() - t0
-    s = summarize(result, settings)
-    row = {
+def resolved_scene(overrides: list[str]) -> dict:
+    """The label's scene as ``workbench run`` resolves it (scene file + common + overrides)."""
+    return load_scene(SCENE, [*COMMON, *overrides])
+
+
+def row_from_run(label: str, overrides: list[str], folder: Path) -> dict:
+    """One table row from a finished run folder (its summary.json and results.nc).
+
+    Raises:
+        ValueError: The folder's resolved scene is not the label's.
+    """
+    import xarray as xr
+
+    with xr.open_dataset(folder / "results.nc", engine="h5netcdf") as ds:
+        stored = json.loads(ds.attrs["scene"])
+        jacobians = int(ds["jacobians"].values.sum())
+    expected = json.loads(json.dumps(resolved_scene(overrides)))
+    differ = sorted(
+        f"{table_}.{key}"
+        for table_ in set(expected) | set(stored)
+        for key in set(expected.get(table_, {})) | set(stored.get(table_, {}))
+        if expected.get(table_, {}).get(key) != stored.get(table_, {}).get(key)
+    )
+    if differ:
+        raise ValueError(f"{folder} is not a run of {label!r}: {', '.join(differ)} differ")
+    s = json.loads((folder / "summary.json").read_text())
+    snaps = s.get("snap_events") or []
+    return {
         "label": label,
         "overrides": overrides,
-        "mesh_size": settings.mesh.size,
-        "formulation": settings.formulation.kind,
-        "ranks": comm.size,
+        "folder": str(folder),
+        "ranks": s["ranks"],
         "dofs": s["dofs"],
         "cells": s["cells"],
         "states": s["steps"],
+        "snaps": len(snaps),
         "newton_iterations": s["newton_iterations"],
-        "jacobians": result["jacobians"],
-        "wall_time_s": wall,
+        "jacobians": jacobians,
+        "wall_time_s": s["wall_time_s"],
         "time_mesh_s": s["time_mesh_s"],
         "time_path_s": s["time_path_s"],
+        "time_snaps_s": sum(e.get("relaxation_wall_time_s") or 0.0 for e in snaps),
         "time_jacobian_s": s["time_jacobian_s"],
         "time_linear_solve_s": s["time_linear_solve_s"],
         "time_stability_s": s["time_stability_s"],
-        "load_average_1min": [load, _load_average()],
         "status": s["status"],
         **{k: s[k] for k in QOI_KEYS},
     }
-    if comm.rank == 0:
-        print(f"  {label}: {row}", flush=True)
-    return row
 
 
-def _load_average() -> float:
-    try:
-        return float(Path("/proc/loadavg").read_text().split()[0])
-    except OSError:
-        return float("nan")
+def run_fidelity(comm: MPI.Comm, label: str, overrides: list[str]) -> dict:
+    """Run the label's complete cycle into ``OUT/LABEL``; its table row."""
+    folder = OUT / label.replace(" ", "_")
+    run_scene(resolved_scene(overrides), folder, comm, progress=False)
+    comm.barrier()
+    return row_from_run(label, overrides, folder)
 
 
 def relative_differences(rows: list[dict], reference: dict) -> None:
@@ -82,11 +113,37 @@ def relative_differences(rows: list[dict], reference: dict) -> None:
         r["max_rel_difference"] = max(rel) if rel else None
 
 
-def main() -> dict:
-    """Run the ladder, print the table, write the JSON, name the default fidelity."""
-    rows = [run_fidelity(label, ov) for label, ov in FIDELITIES]
-    finest = rows[-1]
-    relative_differences(rows, finest)
+COLUMNS = [
+    ("label", "fidelity", ""),
+    ("dofs", "dofs", "d"),
+    ("states", "states", "d"),
+    ("snaps", "snaps", "d"),
+    ("newton_iterations", "its", "d"),
+    ("jacobians", "LUs", "d"),
+    ("wall_time_s", "wall s", ".0f"),
+    ("time_snaps_s", "snaps s", ".0f"),
+    ("time_stability_s", "stab s", ".0f"),
+    ("snap_through_pressure_mbar", "p_st mbar", ".2f"),
+    ("rel_snap_through_pressure_mbar", "rel", "+.3f"),
+    ("snap_back_pressure_mbar", "p_sb mbar", ".2f"),
+    ("rel_snap_back_pressure_mbar", "rel", "+.3f"),
+    ("hysteresis_ratio", "H", ".4f"),
+    ("rel_hysteresis_ratio", "rel", "+.3f"),
+    ("W_in_mJ", "W_in mJ", ".4f"),
+    ("rel_W_in_mJ", "rel", "+.3f"),
+    ("swept_area_mm2", "area", ".3f"),
+    ("rel_swept_area_mm2", "rel", "+.3f"),
+    ("tip_extent_x_mm", "x ext", ".3f"),
+    ("rel_tip_extent_x_mm", "rel", "+.3f"),
+    ("tip_extent_y_mm", "z ext", ".3f"),
+    ("rel_tip_extent_y_mm", "rel", "+.3f"),
+]
+
+
+def report(comm: MPI.Comm, rows: list[dict], name: str, meta: dict) -> dict:
+    """Differences from the last row, the default fidelity, the table; ``NAME.json`` (rank 0)."""
+    reference = rows[-1]
+    relative_differences(rows, reference)
     within = [
         r
         for r in rows[:-1]
@@ -94,44 +151,61 @@ def main() -> dict:
         and r["max_rel_difference"] is not None
         and r["max_rel_difference"] <= TOLERANCE
     ]
-    default = min(within, key=lambda r: r["wall_time_s"]) if within else finest
-    columns = [
-        ("label", "fidelity", ""),
-        ("dofs", "dofs", "d"),
-        ("states", "states", "d"),
-        ("newton_iterations", "its", "d"),
-        ("jacobians", "LUs", "d"),
-        ("wall_time_s", "wall s", ".1f"),
-        ("time_stability_s", "stab s", ".1f"),
-        ("snap_through_pressure_mbar", "p_st mbar", ".2f"),
-        ("rel_snap_through_pressure_mbar", "rel", "+.3f"),
-        ("snap_back_pressure_mbar", "p_sb mbar", ".2f"),
-        ("rel_snap_back_pressure_mbar", "rel", "+.3f"),
-        ("hysteresis_ratio", "H", ".4f"),
-        ("rel_hysteresis_ratio", "rel", "+.3f"),
-        ("swept_area_mm2", "area", ".3f"),
-        ("rel_swept_area_mm2", "rel", "+.3f"),
-        ("tip_extent_x_mm", "x ext", ".3f"),
-        ("rel_tip_extent_x_mm", "rel", "+.3f"),
-        ("tip_extent_y_mm", "z ext", ".3f"),
-        ("rel_tip_extent_y_mm", "rel", "+.3f"),
-    ]
-    payload = {
-        "machine": machine(),
-        "tolerance": TOLERANCE,
-        "default_fidelity": default["label"],
-        "rows": rows,
-    }
-    if MPI.COMM_WORLD.rank == 0:
-        print(table(rows, columns))
+    default = min(within, key=lambda r: r["wall_time_s"]) if within else reference
+    payload = {**meta, "tolerance": TOLERANCE, "default_fidelity": default["label"], "rows": rows}
+    if comm.rank == 0:
+        print(table(rows, COLUMNS))
         print(
             f"default fidelity: {default['label']} (cheapest with every QoI within "
-            f"{TOLERANCE:.0%} of {finest['label']})"
+            f"{TOLERANCE:.0%} of {reference['label']})"
         )
-        path = write_json("actuator", payload)
-        print(f"written {path}")
+        print(f"written {write_json(name, payload)}")
     return payload
 
 
+def main(labels: list[str] | None = None, runs: dict[str, str] | None = None) -> dict:
+    """Run (or take from ``runs``: label -> folder) the chosen fidelities and report them."""
+    comm = MPI.COMM_WORLD
+    runs = runs or {}
+    chosen = [
+        f for f in FIDELITIES if not (labels or runs) or f[0] in (labels or []) or f[0] in runs
+    ]
+    rows = [
+        row_from_run(label, ov, Path(runs[label]))
+        if label in runs
+        else run_fidelity(comm, label, ov)
+        for label, ov in chosen
+    ]
+    subset = labels or list(runs)
+    name = "actuator" + "".join("-" + label.replace(" ", "_") for label in subset)
+    return report(comm, rows, name, {"machine": machine(), "ranks": comm.size})
+
+
+def merge() -> dict:
+    """The full table from the subsets' files (each fidelity from its newest run)."""
+    found = newest_rows("actuator")
+    labels = [label for label, _ in FIDELITIES if label in found]
+    rows = [found[label][0] for label in labels]
+    sources = {label: {"file": found[label][1], "machine": found[label][2]} for label in labels}
+    return report(MPI.COMM_WORLD, rows, "actuator", {"merged_from": sources})
+
+
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("labels", nargs="*", help="fidelities to run (default: all)")
+    parser.add_argument(
+        "--from",
+        dest="runs",
+        action="append",
+        default=[],
+        metavar="LABEL=DIR",
+        help="take the row of LABEL from a finished run folder",
+    )
+    parser.add_argument("--merge", action="store_true", help="the full table from subset runs")
+    args = parser.parse_args()
+    if args.merge:
+        merge()
+    else:
+        main(args.labels, dict(item.split("=", 1) for item in args.runs))

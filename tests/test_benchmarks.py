@@ -1,0 +1,46 @@
+"""The actuator benchmark takes a rung from a finished run only if it is that rung's scene."""
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from benchmarks.actuator import FIDELITIES, resolved_scene, row_from_run
+from workbench.actuator import QOI_KEYS
+
+
+def fake_run(folder, scene: dict) -> None:
+    """A run folder as `workbench run` leaves it (the parts the benchmark reads)."""
+    folder.mkdir()
+    ds = xr.Dataset(
+        {"jacobians": ("step", np.array([0, 3, 4]))}, attrs={"scene": json.dumps(scene)}
+    )
+    ds.to_netcdf(folder / "results.nc", engine="h5netcdf")
+    summary = {k: 1.0 for k in QOI_KEYS}
+    summary.update(
+        ranks=1, dofs=10, cells=2, steps=3, newton_iterations=9, wall_time_s=5.0,
+        time_mesh_s=1.0, time_path_s=3.0, time_jacobian_s=1.0, time_linear_solve_s=1.0,
+        time_stability_s=0.5, status="complete",
+        snap_events=[{"relaxation_wall_time_s": 0.25}, {"relaxation_wall_time_s": 0.5}],
+    )  # fmt: skip
+    (folder / "summary.json").write_text(json.dumps(summary))
+
+
+def test_a_rung_is_taken_from_a_run_of_its_own_scene(tmp_path):
+    label, overrides = FIDELITIES[0]
+    fake_run(tmp_path / "run", resolved_scene(overrides))
+    row = row_from_run(label, overrides, tmp_path / "run")
+    assert row["jacobians"] == 7 and row["snaps"] == 2
+    assert row["time_snaps_s"] == pytest.approx(0.75)
+    assert row["states"] == 3 and row["status"] == "complete"
+
+
+def test_a_run_of_another_scene_is_refused_naming_the_keys(tmp_path):
+    label, overrides = FIDELITIES[0]
+    scene = resolved_scene(overrides)
+    scene["mesh"]["layers"] = 2
+    scene["material"]["split"] = "isochoric"
+    fake_run(tmp_path / "run", scene)
+    with pytest.raises(ValueError, match=r"material\.split, mesh\.layers differ"):
+        row_from_run(label, overrides, tmp_path / "run")
