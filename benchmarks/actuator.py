@@ -33,6 +33,7 @@ COMMON = [
     "stability.mirror=false",
     "outputs.fields=false",
     "outputs.frames=false",
+    "fidelity.error_estimate=false",  # the ladder is the error estimate
 ]
 # mesh.size <= 2.5 t = 0.5 mm is the coarsest one P2 layer admits (geometry validation). The
 # last row is the reference of the differences.

@@ -415,7 +415,7 @@ class MeshOptions:
             has elements with a non-positive scaled Jacobian).
     """
 
-    size: float = 0.3
+    size: float = 0.35
     layers: int = 1
     order: int = 2
     refine_factor: float = 0.5

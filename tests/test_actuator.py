@@ -22,6 +22,7 @@ SMALL = [
     "loading.method=path",
     "loading.devices=['pressure', 'volume', 'gas']",
     "material.split=isochoric",
+    "fidelity.error_estimate=false",
     "geometry.s=0.0",
     "geometry.t=0.4",
     "geometry.chamber_clearance=0.5",

@@ -30,7 +30,6 @@ def test_reference_scene_resolves():
         ("mesh.order=3", "mesh.order"),
         ("branching.amplitude=-1.0", "branching.amplitude"),
         ("branching.bisections=50", "branching.bisections"),
-        ("stability.inertia=false", "branching.enabled = true needs stability.inertia"),
         ("loading.method='arc'", "loading.method"),
         ("cycle.steps=0", "cycle.steps"),
         ("cycle.min_step=0.9", "cycle.min_step"),
@@ -47,10 +46,14 @@ def test_bad_values_are_named(override, message):
         ActuatorSettings.from_scene(load_scene(SCENE, [override]))
 
 
-def test_device_method_needs_the_inertia_count():
+def test_device_method_and_branching_need_the_inertia_count():
     with pytest.raises(SettingsError, match="loading.method = 'device' needs stability.inertia"):
         ActuatorSettings.from_scene(
             load_scene(SCENE, ["loading.method='device'", "stability.inertia=false"])
+        )
+    with pytest.raises(SettingsError, match="branching.enabled = true needs stability.inertia"):
+        ActuatorSettings.from_scene(
+            load_scene(SCENE, ["loading.method='path'", "stability.inertia=false"])
         )
 
 

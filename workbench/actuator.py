@@ -113,7 +113,8 @@ class ActuatorSettings:
         fields: Write displacement fields (VTX .bp) for ParaView.
         frames: Store vertex displacements for pictures (``fields.nc``).
         error_estimate: Also run a coarser mesh and report Richardson error estimates.
-        coarse_factor: Mesh-size ratio of that coarser run.
+        coarse_factor: Mesh-size ratio of that coarser run (at most the coarsest mesh the
+            geometry admits, 2.5 t for P2).
         stability: Count unstable modes per device at every state (one LDL^T each).
         mirror_check: Half model: also count the antisymmetric modes (a second LDL^T).
         dynamics: The optional dynamic flux cycle (``[dynamics]``, :mod:`workbench.dynamics`).
@@ -983,14 +984,21 @@ def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> 
     result = trace(comm, settings, show_progress=progress, out=out)
     coarse = None
     if settings.error_estimate:
-        coarse_settings = replace(
-            settings,
-            mesh=replace(settings.mesh, size=settings.mesh.size * settings.coarse_factor),
-            fields=False,
-            frames=False,
-        )
-        info(comm, f"error estimate: coarse run at mesh size {coarse_settings.mesh.size} mm")
-        coarse = trace(comm, coarse_settings, show_progress=progress)
+        # mesh.size x coarse_factor, at most the coarsest mesh the geometry admits; the
+        # Richardson estimate uses the ratio actually run.
+        from geometry.params import SIZE_LIMIT_PER_T
+
+        coarsest = SIZE_LIMIT_PER_T[settings.mesh.order] * settings.geometry.t
+        size = min(settings.mesh.size * settings.coarse_factor, coarsest)
+        if size < 1.05 * settings.mesh.size:
+            info(comm, f"error estimate: skipped (mesh {settings.mesh.size} mm is the coarsest)")
+        else:
+            coarse_settings = replace(
+                settings, mesh=replace(settings.mesh, size=size), fields=False, frames=False
+            )
+            settings = replace(settings, coarse_factor=size / settings.mesh.size)
+            info(comm, f"error estimate: coarse run at mesh size {size:.4g} mm")
+            coarse = trace(comm, coarse_settings, show_progress=progress)
     summary = summarize(result, settings, coarse)
     write_results(comm, result, summary, scene, out)
     if comm.rank == 0:
