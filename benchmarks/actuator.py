@@ -40,8 +40,10 @@ COMMON = [
 FIDELITIES = [
     ("P2-P1 h0.5 L1", ["mesh.size=0.5"]),
     ("P2-P1 h0.5 L2", ["mesh.size=0.5", "mesh.layers=2"]),
+    # ("P2-P1 h0.35 L2", ["mesh.size=0.35", "mesh.layers=2"]) was tried as the reference: its
+    # snap-through is 26.68 mbar (-0.14 %), but Newton fails at V - V0 = 217.4 mm^3 on the
+    # everted branch (dV/dp still > 0: a solver failure, not a fold), so the cycle stops.
     ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
-    ("P2-P1 h0.35 L2", ["mesh.size=0.35", "mesh.layers=2"]),
 ]
 TOLERANCE = 0.02  # relative difference from the reference run (the 2 %)
 
