@@ -18,8 +18,11 @@ from workbench.commands.run import load_scene
 # this coarse cap (mesh 1.0 = 2.5 t): its path bifurcates at 139.2 mbar (mesh 0.6: 139.3).
 # Without the split the same mesh is too stiff, 149.7 mbar (mesh 0.6: 139.6), and under volume
 # control the cap tilts smoothly instead of snapping at its fold.
+# The path method's arc-length corrections need the backtracking line search (with full steps
+# they turn onto other solutions of the hyperplane: "turn of 69 deg > 60" on this cap).
 SMALL = [
     "loading.method=path",
+    "solver.petsc.snes_linesearch_type=bt",
     "loading.devices=['pressure', 'volume', 'gas']",
     "material.split=isochoric",
     "fidelity.error_estimate=false",
@@ -159,7 +162,11 @@ def test_branch_switching_follows_the_tilting_mode_of_the_concentric_dome(small_
 
 # The device method: the volume-controlled cycle stepped under volume control, snaps relaxed.
 DEVICE = [
-    *[o for o in SMALL if not o.startswith(("loading.method", "loading.devices"))],
+    *[
+        o
+        for o in SMALL
+        if not o.startswith(("loading.method", "loading.devices", "solver.petsc.snes_linesearch"))
+    ],
     "loading.method=device",
     "loading.devices=['volume']",
     "stability.mirror=false",

@@ -68,6 +68,10 @@ def test_unknown_keys_are_named():
 
 def test_any_petsc_option_can_be_set_from_the_command_line():
     scene = load_scene(SCENE, ["solver.petsc.mat_mumps_icntl_24=0", "solver.petsc.snes_max_it=9"])
-    assert scene["solver"]["petsc"] == {"snes_max_it": 9, "mat_mumps_icntl_24": 0}
+    assert scene["solver"]["petsc"] == {
+        "snes_max_it": 9,
+        "snes_linesearch_type": "basic",  # from the scene file
+        "mat_mumps_icntl_24": 0,
+    }
     with pytest.raises(SettingsError, match="solver.typo"):
         load_scene(SCENE, ["solver.typo.x=1"])

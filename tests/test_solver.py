@@ -15,7 +15,7 @@ from workbench.cavity import GasControl, VolumeControl
 from workbench.config import SettingsError
 from workbench.exact import thick_sphere_pressure
 from workbench.problem import Formulation
-from workbench.stepping import PathFollower, is_easy
+from workbench.stepping import PathFollower, StepSettings, is_easy, predict_fold
 from workbench.verify_sphere import SphereCase, build_problem, run_sphere
 
 V0 = 4.0 / 3.0 * math.pi
@@ -100,6 +100,43 @@ def test_pressure_control_matches_volume_control_and_stops_at_the_maximum(comm):
     path = follower.follow(volumes)
     got = path.array("pressure")[path.array("requested")]
     np.testing.assert_allclose(got, np.array(r["pressure"])[[3, 6, 9]], rtol=1e-8)
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_fold_prediction_is_exact_for_a_quadratic_path(direction):
+    # c(s) = c* - direction (s - s*)^2 through three states ahead of the fold: c* and s* exact
+    # (to round-off); the near-side arc length of a control value inverts c(s).
+    arcs = [0.1, 0.25, 0.45]
+    controls = [2.0 - direction * (s_ - 0.8) ** 2 for s_ in arcs]
+    fold = predict_fold(arcs, controls)
+    assert fold.control == pytest.approx(2.0, abs=1e-12)
+    assert fold.arc == pytest.approx(0.8, abs=1e-12)
+    assert fold.arc_at(2.0 - direction * 0.01) == pytest.approx(0.7, abs=1e-12)
+    # A path that does not bend back (a straight line, or curving away) has no fold ahead.
+    assert predict_fold(arcs, [3.0 * s_ for s_ in arcs]) is None
+    assert predict_fold(arcs, [2.0 + direction * (s_ + 0.1) ** 2 for s_ in arcs]) is None
+
+
+def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
+    # Pressure control up to 1.1 x the exact maximum: without the guard the maximum is found by
+    # failed, halved steps; with it the steps shrink ahead of the predicted fold and one step
+    # across confirms it. Both stop at the same maximum (2e-3, as above); the guard needs at most
+    # half the failed solves (measured: 3 against 11 at min_step 1e-3 x the step).
+    case = SphereCase(size=0.4, control="pressure", pressure_ratio=1.1, steps=11)
+    runs = {
+        guard: run_sphere(
+            comm, case, step_settings=StepSettings(fold_guard=guard), show_progress=False
+        )
+        for guard in (False, True)
+    }
+    p_max = runs[True]["pressure_maximum_exact"]
+    failed = {}
+    for guard, r in runs.items():
+        assert r["status"] == "stopped" and "pressure limit point" in r["message"]
+        assert r["pressure"][-1] == pytest.approx(p_max, rel=2e-3)
+        failed[guard] = r["solves"] - (len(r["pressure"]) - 1)
+    assert runs[True]["pressure"][-1] == pytest.approx(runs[False]["pressure"][-1], rel=2e-4)
+    assert failed[True] <= 0.5 * failed[False]
 
 
 def test_gas_control_follows_then_jumps_where_the_gas_cannot_hold(comm):

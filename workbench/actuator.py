@@ -526,6 +526,7 @@ def trace(
                 # failed steps and snaps included: with Jacobian reuse the cost of a state.
                 "jacobians": problem.system.timings.jacobians - timing["jacobians"],
                 "step_wall_time": point.wall_time,
+                "predictor_error": point.correction,
                 "pillar_tip_x": tip[0],
                 "pillar_tip_y": tip[1],
                 "pillar_tip_z": tip[2],
@@ -543,7 +544,8 @@ def trace(
             comm,
             f"  state {len(records):3d} ({point.device}): V - V0 = {point.volume - v0:9.4f} "
             f"mm^3, p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
-            f"tilt = {tilt:6.2f} deg, {point.iterations} its, {records[-1]['jacobians']} LUs",
+            f"tilt = {tilt:6.2f} deg, {point.iterations} its, {records[-1]['jacobians']} LUs"
+            + (f", predictor off by {point.correction:.3g} mm" if point.correction >= 0 else ""),
         )
         timing["jacobians"] = problem.system.timings.jacobians
         return len(records) - 1, n_neg
@@ -920,6 +922,7 @@ def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out:
         ("tilt_deg", "deg"),
         ("strain_energy", "mJ"),
         ("step_wall_time", "s"),
+        ("predictor_error", "mm"),
     ):
         ds[name].attrs["units"] = unit
     for device in result["cycles"]:

@@ -48,6 +48,9 @@ class CycleSettings:
         bisections: Halvings of the step after which a state was unstable (locates a
             bifurcation in the control variable).
         max_snaps: Snaps per leg before the leg is declared lost.
+        fold_approach: Fraction of the way to a predicted limit point a step may go (see
+            :attr:`workbench.stepping.StepSettings.fold_guard`); 0 turns the prediction off
+            (the limit point is then found by failed, halved steps).
         relaxation: The pseudo-time relaxation of a snap.
     """
 
@@ -55,11 +58,14 @@ class CycleSettings:
     min_step: float = 1e-3
     bisections: int = 4
     max_snaps: int = 6
+    fold_approach: float = 0.7
     relaxation: RelaxationSettings = field(default_factory=RelaxationSettings)
 
     @classmethod
     def from_dict(cls, cycle: dict, snap: dict) -> CycleSettings:
-        check_keys("cycle", cycle, ["steps", "min_step", "bisections", "max_snaps"])
+        check_keys(
+            "cycle", cycle, ["steps", "min_step", "bisections", "max_snaps", "fold_approach"]
+        )
         return cls(
             steps=int(check_range("cycle.steps", cycle.get("steps", 24), 1, 10000)),
             min_step=check_range(
@@ -67,6 +73,9 @@ class CycleSettings:
             ),
             bisections=int(check_range("cycle.bisections", cycle.get("bisections", 4), 0, 30)),
             max_snaps=int(check_range("cycle.max_snaps", cycle.get("max_snaps", 6), 0, 1000)),
+            fold_approach=check_range(
+                "cycle.fold_approach", cycle.get("fold_approach", 0.7), 0.0, 0.95
+            ),
             relaxation=RelaxationSettings.from_dict(snap),
         )
 
@@ -133,6 +142,11 @@ class DeviceCycleRunner:
 
     # -- counting and recording -------------------------------------------------------------
 
+    @property
+    def _fold_settings(self) -> dict:
+        approach = self.settings.fold_approach
+        return {"fold_guard": approach > 0.0, "fold_approach": approach or 0.7}
+
     def _count(self, device: str) -> int:
         return self.probe.negative_pivots(device=device, gas=(self.dead_volume, self.p_atm))
 
@@ -189,6 +203,7 @@ class DeviceCycleRunner:
                 jump_guard=3.0,
                 jump_floor=s.relaxation.max_move,
                 bridge_gas=False,
+                **self._fold_settings,
             ),
             on_point=self._record,
             show_progress=False,
@@ -238,7 +253,9 @@ class DeviceCycleRunner:
                 # Each midpoint is reached from the stable end by the step control (no
                 # recording): a single Newton solve from there may not converge.
                 walker = PathFollower(
-                    pb, StepSettings(min_step=min_step, bridge_gas=False), show_progress=False
+                    pb,
+                    StepSettings(min_step=min_step, bridge_gas=False, **self._fold_settings),
+                    show_progress=False,
                 )
                 for _ in range(s.bisections):
                     c_mid = 0.5 * (c_lo + c_hi)

@@ -44,6 +44,14 @@ class StepSettings:
         jump_floor: Smallest correction (mm) the guard rejects.
         bridge_gas: At a gas-control limit point, carry the cavity to the far equilibrium with
             the same gas amount through volume-controlled states (else stop there).
+        fold_guard: Approach the device's limit points by prediction instead of by failed
+            steps: the control c as a quadratic in the path's arc length s (the displacement
+            travelled, max norm) through the last three states has its extremum, the fold, at
+            c*; a step goes at most ``fold_approach`` of the way to c*, its predictor is
+            extrapolated in s (smooth through a fold, unlike the state in c), and once c* is
+            within ``min_step`` one step across it decides: if it fails, the path stops at
+            the fold (a limit point), if it converges, the estimate was wrong.
+        fold_approach: Fraction of the distance to the predicted fold a step may cover.
     """
 
     max_step: float | None = None
@@ -56,6 +64,8 @@ class StepSettings:
     jump_guard: float | None = None
     jump_floor: float = 0.05
     bridge_gas: bool = True
+    fold_guard: bool = False
+    fold_approach: float = 0.7
 
 
 def is_easy(system, result, easy_iterations: int, easy_jacobians: int) -> bool:
@@ -81,6 +91,7 @@ class PathPoint:
     requested: bool
     device: str
     negative_pivots: int | None = None  # of the volume-controlled Jacobian, if counted
+    correction: float = math.nan  # mm, max norm: how far Newton moved from the predictor
 
 
 @dataclass
@@ -97,7 +108,7 @@ class PathResult:
 
 
 def _extrapolate(history: list[tuple[float, np.ndarray]], c: float, order: int) -> np.ndarray:
-    """Lagrange extrapolation of the state to control value ``c`` from the last states."""
+    """Lagrange extrapolation of the state to parameter value ``c`` from the last states."""
     pts = history[-(min(order, len(history) - 1) + 1) :]
     cs = [p[0] for p in pts]
     out = np.zeros_like(pts[-1][1])
@@ -108,6 +119,51 @@ def _extrapolate(history: list[tuple[float, np.ndarray]], c: float, order: int) 
                 w *= (c - cj) / (ci - cj)
         out += w * xi
     return out
+
+
+@dataclass
+class FoldEstimate:
+    """The device's limit point ahead, from c(s) = a (s - s_fold)^2 + c_fold near it.
+
+    Attributes:
+        control: c_fold, the control value at the predicted fold.
+        arc: s_fold, its arc length.
+        curvature: a (of the opposite sign to the direction of travel).
+        s_last: Arc length of the last converged state.
+    """
+
+    control: float
+    arc: float
+    curvature: float
+    s_last: float
+
+    def arc_at(self, c: float) -> float:
+        """Arc length on the near side of the fold where the control is ``c``."""
+        ds = math.sqrt(max((c - self.control) / self.curvature, 0.0))
+        return self.arc - ds
+
+
+def predict_fold(arcs: list[float], controls: list[float]) -> FoldEstimate | None:
+    """The fold ahead of the last of three states (s_i, c_i) (see ``StepSettings.fold_guard``).
+
+    None if the path does not bend back towards an extremum of the control.
+    """
+    if len(arcs) < 3:
+        return None
+    (s0, s1, s2), (c0, c1, c2) = arcs[-3:], controls[-3:]
+    if not (s0 < s1 < s2):
+        return None
+    slope_a, slope_b = (c1 - c0) / (s1 - s0), (c2 - c1) / (s2 - s1)
+    curvature = (slope_b - slope_a) / (s2 - s0)  # a of c = a s^2 + b s + ...
+    direction = math.copysign(1.0, c2 - c1)
+    if curvature * direction >= 0.0 or slope_b * direction <= 0.0:
+        return None  # not bending back (or already turned)
+    slope_last = slope_b + curvature * (s2 - s1)  # dc/ds at s2
+    arc = s2 - slope_last / (2.0 * curvature)
+    if arc <= s2:
+        return None
+    control = c2 - slope_last**2 / (4.0 * curvature)
+    return FoldEstimate(control, arc, curvature, s2)
 
 
 class PathFollower:
@@ -142,7 +198,15 @@ class PathFollower:
         ok = bool(self.comm.allreduce(int(result.converged), op=MPI.MIN))
         return ok, result, time.perf_counter() - t0
 
-    def _record(self, path: PathResult, control, its: int, wall: float, requested: bool) -> None:
+    def _record(
+        self,
+        path: PathResult,
+        control,
+        its: int,
+        wall: float,
+        requested: bool,
+        correction: float = math.nan,
+    ) -> None:
         pb = self.problem
         point = PathPoint(
             control=float(control.target),
@@ -152,6 +216,7 @@ class PathFollower:
             wall_time=wall,
             requested=requested,
             device=control.name,
+            correction=correction,
         )
         path.points.append(point)
         if self.on_point is not None:
@@ -187,6 +252,8 @@ class PathFollower:
         if first_step is not None:
             step = min(step, first_step)
         history = [(c, pb.get_state())]
+        arcs = [0.0]  # arc length (mm, displacement travelled) of the states in history
+        crossing = False  # the step that decides whether a predicted fold is there
         bar = progress(self.comm, len(targets), f"{control.name} control", self.show_progress)
         for target in targets:
             while abs(target - c) > 1e-12 * max(1.0, abs(target)):
@@ -194,11 +261,29 @@ class PathFollower:
                 dc = direction * min(step, abs(target - c))
                 if abs(target - (c + dc)) < 0.25 * min_step:  # do not leave a sliver
                     dc = target - c
-                guess = _extrapolate(history, c + dc, s.extrapolation_order)
+                fold = predict_fold(arcs, [h[0] for h in history]) if s.fold_guard else None
+                remaining = math.inf if fold is None else direction * (fold.control - c)
+                if remaining > max_step:
+                    fold = None  # none near enough to matter
+                elif remaining < abs(dc):
+                    crossing = remaining < min_step
+                    if crossing:  # across the predicted fold: one step decides
+                        dc = direction * max(2.0 * remaining, min_step)
+                    else:
+                        dc = direction * max(s.fold_approach * remaining, min_step)
+                        # Grow back from here if the fold was not there: the predictor's
+                        # history is spaced like this step.
+                        step = abs(dc)
+                if fold is not None and not crossing and abs(dc) < remaining:
+                    # Near a fold the state is smooth in s, not in c (x ~ sqrt(c_fold - c)).
+                    states = list(zip(arcs, (h[1] for h in history), strict=True))
+                    guess = _extrapolate(states, fold.arc_at(c + dc), 2)
+                else:
+                    guess = _extrapolate(history, c + dc, s.extrapolation_order)
                 ok, result, wall = self._solve_at(control, c + dc, guess)
+                corrected = pb.max_displacement_change(pb.get_state(), guess) if ok else math.nan
                 if ok and s.jump_guard is not None and len(history) >= 2:
                     predicted = pb.max_displacement_change(guess, history[-1][1])
-                    corrected = pb.max_displacement_change(pb.get_state(), guess)
                     # The pressure too (the cavity's multiplier): a jump between two stable
                     # branches near a bifurcation moves the shell little but p a lot.
                     p_prev = pb.system.multiplier_from_array(history[-1][1])
@@ -216,8 +301,12 @@ class PathFollower:
                         )
                 if ok:
                     c += dc
-                    history = [*history[-2:], (c, pb.get_state())]
-                    self._record(path, control, result.iterations, wall, c == target)
+                    x_new = pb.get_state()
+                    travelled = pb.max_displacement_change(x_new, history[-1][1])
+                    arcs = [*arcs[-2:], arcs[-1] + travelled]
+                    history = [*history[-2:], (c, x_new)]
+                    crossing = False
+                    self._record(path, control, result.iterations, wall, c == target, corrected)
                     if is_easy(pb.system, result, s.easy_iterations, s.easy_jacobians):
                         step = min(max_step, step * s.growth)
                     if stop_when is not None and stop_when():
@@ -233,12 +322,15 @@ class PathFollower:
                     f"  {control.name} step to {c + dc:.6g} failed ({result.reason}, "
                     f"{result.iterations} its); step -> {step:.3g}",
                 )
+                if crossing:  # no equilibrium across the predicted fold: it is there
+                    step = 0.0
+                    result.reason += f"; across the predicted limit point at {fold.control:.8g}"
                 if step >= min_step:
                     continue
                 if isinstance(control, GasControl) and s.bridge_gas:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
-                    history = [(c, pb.get_state())]
+                    history, arcs = [(c, pb.get_state())], [0.0]
                     step = min_step * 10
                     continue
                 path.status = "stopped"
