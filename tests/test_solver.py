@@ -139,6 +139,25 @@ def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
     assert failed[True] <= 0.5 * failed[False]
 
 
+def test_a_solver_failure_on_a_smooth_branch_is_not_called_a_limit_point(comm):
+    # Volume control of the sphere (no limit point): past V = 1.25 V0 Newton is given a
+    # tolerance it cannot reach, so every further step fails down to the minimum step. The stop
+    # is reported as a solver failure: the last states do not bend back towards an extremum.
+    problem, _ = build_problem(comm, SphereCase(size=0.4, control="volume"))
+    v0 = problem.cavity_volume()
+
+    def cripple(pb, point):
+        if point.volume > 1.25 * v0:
+            pb.system.snes.setTolerances(rtol=1e-30, atol=0.0, max_it=2)
+
+    follower = PathFollower(problem, StepSettings(max_step=0.1 * v0), on_point=cripple,
+                            show_progress=False)  # fmt: skip
+    path = follower.follow([2.0 * v0])
+    assert path.status == "stopped" and path.fold_predicted is False
+    assert "solver failure" in path.message and "This is a volume limit point" not in path.message
+    assert len(path.points) >= 3
+
+
 def test_gas_control_follows_then_jumps_where_the_gas_cannot_hold(comm):
     # Isothermal gas, V_dead = 50 V0. Criterion: along the volume-controlled path the gas amount
     # m(V) = (p + p_atm)(V + V_dead) has a maximum m* (dm/dV = 0, at V/V0 = 3.69 on the exact

@@ -320,6 +320,9 @@ class DeviceCycleRunner:
             else:
                 kind = "limit point"
                 fold = (x_stable, c_stable, x_before)
+                # path.fold_predicted False: Newton failed where the branch does not bend
+                # back (the follower's message says so); relaxed like a snap (it may land on
+                # the same branch), and flagged in the event.
             if kind == "limit point":  # just past the fold, kicked along the last secant
                 x_fold, c_fold, x_prev = fold
                 c_snap = c_fold + direction * 2.0 * min_step
@@ -355,6 +358,8 @@ class DeviceCycleRunner:
                 "device": device,
                 "phase": phase,
                 "type": kind,
+                # False: the stop was not at a predicted limit point (see PathResult)
+                "fold_predicted": path.fold_predicted if kind == "limit point" else None,
                 "control": c_snap,
                 "volume": origin[0],
                 "pressure": origin[1],

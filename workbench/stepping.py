@@ -102,6 +102,9 @@ class PathResult:
     status: str = "complete"
     message: str = ""
     events: list[dict] = field(default_factory=list)
+    # At a stop: whether the last three states bend back towards an extremum of the control
+    # (a limit point); False means Newton failed on a stretch that does not (a solver failure).
+    fold_predicted: bool | None = None
 
     def array(self, name: str) -> np.ndarray:
         return np.array([getattr(p, name) for p in self.points])
@@ -334,7 +337,9 @@ class PathFollower:
                     step = min_step * 10
                     continue
                 path.status = "stopped"
-                path.message = self._blocked_message(path, control, c, result.reason)
+                fold = predict_fold(arcs, [h[0] for h in history])
+                path.fold_predicted = fold is not None
+                path.message = self._blocked_message(path, control, c, result.reason, fold)
                 info(self.comm, path.message)
                 bar.close()
                 return path
@@ -342,7 +347,9 @@ class PathFollower:
         bar.close()
         return path
 
-    def _blocked_message(self, path: PathResult, control, c: float, reason: str) -> str:
+    def _blocked_message(
+        self, path: PathResult, control, c: float, reason: str, fold: FoldEstimate | None
+    ) -> str:
         p, v = self.problem.cavity_pressure(), self.problem.cavity_volume()
         slope = ""
         if len(path.points) >= 2:
@@ -356,6 +363,14 @@ class PathFollower:
             "volume": "a volume limit point: under volume control the cavity snaps here. "
             "Path following (arc length) can pass it.",
         }.get(control.name, "a limit point of this device.")
+        if fold is None and len(path.points) >= 2:
+            return (
+                f"{control.name} control cannot continue past {control.name} = {c:.8g} "
+                f"(p = {p:.6g} MPa, V = {v:.6g} mm^3): Newton failed ({reason}) down to the "
+                f"minimum step{slope}, but the last states do not bend back towards a limit "
+                "point: a solver failure on a smooth stretch of the branch, not a snap (other "
+                "solver options or a smaller minimum step may pass it)."
+            )
         return (
             f"{control.name} control cannot continue past {control.name} = {c:.8g} "
             f"(p = {p:.6g} MPa, V = {v:.6g} mm^3): Newton failed ({reason}) down to the minimum "
