@@ -24,6 +24,7 @@ from mpi4py import MPI
 from benchmarks.common import machine, newest_rows, table, write_json
 from workbench.actuator import QOI_KEYS, run_scene
 from workbench.commands.run import load_scene
+from workbench.log import setup_logging
 
 SCENE = Path(__file__).resolve().parents[1] / "studies" / "scenes" / "eccentric_dome.toml"
 OUT = Path("out") / "bench-actuator"
@@ -101,6 +102,7 @@ def row_from_run(label: str, overrides: list[str], folder: Path) -> dict:
 def run_fidelity(comm: MPI.Comm, label: str, overrides: list[str]) -> dict:
     """Run the label's complete cycle into ``OUT/LABEL``; its table row."""
     folder = OUT / label.replace(" ", "_")
+    setup_logging(comm, folder / "workbench.log", verbose=False)  # the run's story, as the CLI's
     run_scene(resolved_scene(overrides), folder, comm, progress=False)
     comm.barrier()
     return row_from_run(label, overrides, folder)

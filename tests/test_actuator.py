@@ -219,8 +219,14 @@ def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
     # branches (measured 5e-4 W_in, nearly all of it from the coarse step across the kink where
     # the tilted branch rejoins the axisymmetric one on unloading); it fails if a state is not
     # an equilibrium or a snap goes unrecorded (the 4-snap variant released 2.6 % of W_in).
+    # W_in and W_out themselves come from the stored energies (W_in = U_end - U_rest + the
+    # energy released on loading, ...), so their loop is the released energy plus
+    # U(back at rest) - U(rest): zero to solver tolerance (1e-8 W_in) on a complete cycle; the
+    # two ways to W_in agree to the trapezoidal rule's error (2e-3).
     _, summary, _ = device_run
     q = summary["devices"]["volume"]
     released = sum(e["energy_released_mJ"] for e in summary["snap_events"] if e["landed"])
-    loop = q["W_in_mJ"] - q["W_out_mJ"]
+    loop = q["W_in_trapezoid_mJ"] - q["W_out_trapezoid_mJ"]
     assert abs(loop - released) < 1e-3 * q["W_in_mJ"]
+    assert abs(q["W_in_mJ"] - q["W_out_mJ"] - released) < 1e-8 * q["W_in_mJ"]
+    assert q["W_in_mJ"] == pytest.approx(q["W_in_trapezoid_mJ"], rel=2e-3)

@@ -89,6 +89,31 @@ def make_control(device: str, value: float, dead_volume: float, p_atm: float):
     return GasControl(target=value, dead_volume=dead_volume, p_atm=p_atm)
 
 
+def work_from_energy(energy, loading, unloading, released: dict[str, float]) -> tuple[float, float]:
+    r"""W_in and W_out (mJ) of a device cycle from the stored energies of its states.
+
+    Along an equilibrium branch dU = p dV, so \int p dV over a branch is the change of the
+    stored energy U, exactly for the discrete model; across a snap the device does the work
+    the snap's released energy accounts for (released = U_before - U_after + the device's work
+    across it). Hence W_in = U(end) - U(rest) + the energy released on loading, W_out =
+    U(end) - U(back at rest) - the energy released on unloading. The trapezoidal rule on
+    p dV between the states converges to the same values at second order in the step; on the
+    reference cycle it is 1 % short of the loop W_in - W_out (README).
+
+    Args:
+        energy: Stored energy of every recorded state (mJ).
+        loading: Positions (state indices) of the loading leg, in order.
+        unloading: The same for the unloading leg (empty if it did not run).
+        released: Energy released by the landed snaps of each phase (mJ).
+    """
+    u = np.asarray(energy)
+    w_in = float(u[int(loading[-1])] - u[int(loading[0])]) + released.get("loading", 0.0)
+    if not len(unloading):
+        return w_in, 0.0
+    w_out = float(u[int(unloading[0])] - u[int(unloading[-1])]) - released.get("unloading", 0.0)
+    return w_in, w_out
+
+
 def work_along(device, volume, pressure, positions, jump_pairs, dead_volume, p_atm) -> float:
     r"""\int p dV over the states at ``positions`` in order; jumps along the device's law."""
     work = 0.0
@@ -447,6 +472,7 @@ class DeviceCycleRunner:
         rest = pb.control.value_at(pb.cavity_volume(), pb.cavity_pressure())
         pb.control.target = rest
         start = self._record_here(device)
+        n_events = len(self.events)
         cycle = {"loading_positions": [start], "unloading_positions": [], "jumps": []}
         cycle["message"] = ""
         t0 = time.perf_counter()
@@ -460,13 +486,24 @@ class DeviceCycleRunner:
         load = np.array(cycle["loading_positions"], float)
         unload = np.array(cycle["unloading_positions"], float)
         args = (self.dead_volume, self.p_atm)
-        w_in = work_along(device, v, p, load, pairs, *args)
-        w_out = -work_along(device, v, p, unload, pairs, *args) if len(unload) else 0.0
+        trapezoid_in = work_along(device, v, p, load, pairs, *args)
+        trapezoid_out = -work_along(device, v, p, unload, pairs, *args) if len(unload) else 0.0
+        released = {
+            phase: sum(
+                e["energy_released_mJ"]
+                for e in self.events[n_events:]
+                if e["landed"] and e["phase"] == phase
+            )
+            for phase in ("loading", "unloading")
+        }
+        energy = [r["strain_energy"] for r in self.records]
+        w_in, w_out = work_from_energy(energy, load, unload, released)
         info(
             self.comm,
             f"{device} control cycle: {'complete' if ok else 'incomplete'}, "
             f"{len(load) + len(unload)} states, {len(cycle['jumps'])} snaps, "
-            f"W_in = {w_in:.4g} mJ, W_out = {w_out:.4g} mJ, {time.perf_counter() - t0:.1f} s",
+            f"W_in = {w_in:.6g} mJ, W_out = {w_out:.6g} mJ (trapezoidal rule: {trapezoid_in:.6g}, "
+            f"{trapezoid_out:.6g}), {time.perf_counter() - t0:.1f} s",
         )
         return DeviceCycle(
             device=device,
@@ -478,6 +515,8 @@ class DeviceCycleRunner:
             unloading_positions=unload,
             jumps=cycle["jumps"],
             work_in=w_in,
+            work_in_trapezoid=trapezoid_in,
+            work_out_trapezoid=trapezoid_out,
             work_out=w_out if ok else 0.0,
             complete=ok,
             message=cycle["message"],

@@ -60,6 +60,10 @@ class DeviceCycle:
     work_out: float = 0.0
     complete: bool = True
     message: str = ""
+    # The trapezoidal rule on p dV between the states (the device method's check of work_in
+    # and work_out, which it takes from the stored energies; None where not computed).
+    work_in_trapezoid: float | None = None
+    work_out_trapezoid: float | None = None
 
     @property
     def hysteresis_ratio(self) -> float:
