@@ -121,7 +121,7 @@ def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
     # Pressure control up to 1.1 x the exact maximum: without the guard the maximum is found by
     # failed, halved steps; with it the steps shrink ahead of the predicted fold and one step
     # across confirms it. Both stop at the same maximum (2e-3, as above); the guard needs at most
-    # half the failed solves (measured: 3 against 11 at min_step 1e-3 x the step).
+    # half the failed solves (measured: 1 against 12 at min_step 1e-3 x the step).
     case = SphereCase(size=0.4, control="pressure", pressure_ratio=1.1, steps=11)
     runs = {
         guard: run_sphere(

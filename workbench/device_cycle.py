@@ -170,7 +170,7 @@ class DeviceCycleRunner:
     @property
     def _fold_settings(self) -> dict:
         approach = self.settings.fold_approach
-        return {"fold_guard": approach > 0.0, "fold_approach": approach or 0.7}
+        return {"fold_guard": approach > 0.0, "fold_approach": approach}
 
     def _count(self, device: str) -> int:
         return self.probe.negative_pivots(device=device, gas=(self.dead_volume, self.p_atm))
@@ -516,7 +516,7 @@ class DeviceCycleRunner:
             jumps=cycle["jumps"],
             work_in=w_in,
             work_in_trapezoid=trapezoid_in,
-            work_out_trapezoid=trapezoid_out,
+            work_out_trapezoid=trapezoid_out if ok else 0.0,
             work_out=w_out if ok else 0.0,
             complete=ok,
             message=cycle["message"],

@@ -132,13 +132,11 @@ class FoldEstimate:
         control: c_fold, the control value at the predicted fold.
         arc: s_fold, its arc length.
         curvature: a (of the opposite sign to the direction of travel).
-        s_last: Arc length of the last converged state.
     """
 
     control: float
     arc: float
     curvature: float
-    s_last: float
 
     def arc_at(self, c: float) -> float:
         """Arc length on the near side of the fold where the control is ``c``."""
@@ -166,7 +164,7 @@ def predict_fold(arcs: list[float], controls: list[float]) -> FoldEstimate | Non
     if arc <= s2:
         return None
     control = c2 - slope_last**2 / (4.0 * curvature)
-    return FoldEstimate(control, arc, curvature, s2)
+    return FoldEstimate(control, arc, curvature)
 
 
 class PathFollower:
@@ -337,9 +335,9 @@ class PathFollower:
                     step = min_step * 10
                     continue
                 path.status = "stopped"
-                fold = predict_fold(arcs, [h[0] for h in history])
-                path.fold_predicted = fold is not None
-                path.message = self._blocked_message(path, control, c, result.reason, fold)
+                if len(history) >= 3:  # enough states to tell whether the branch bends back
+                    path.fold_predicted = predict_fold(arcs, [h[0] for h in history]) is not None
+                path.message = self._blocked_message(path, control, c, result.reason)
                 info(self.comm, path.message)
                 bar.close()
                 return path
@@ -347,9 +345,7 @@ class PathFollower:
         bar.close()
         return path
 
-    def _blocked_message(
-        self, path: PathResult, control, c: float, reason: str, fold: FoldEstimate | None
-    ) -> str:
+    def _blocked_message(self, path: PathResult, control, c: float, reason: str) -> str:
         p, v = self.problem.cavity_pressure(), self.problem.cavity_volume()
         slope = ""
         if len(path.points) >= 2:
@@ -363,19 +359,18 @@ class PathFollower:
             "volume": "a volume limit point: under volume control the cavity snaps here. "
             "Path following (arc length) can pass it.",
         }.get(control.name, "a limit point of this device.")
-        if fold is None and len(path.points) >= 2:
-            return (
-                f"{control.name} control cannot continue past {control.name} = {c:.8g} "
-                f"(p = {p:.6g} MPa, V = {v:.6g} mm^3): Newton failed ({reason}) down to the "
-                f"minimum step{slope}, but the last states do not bend back towards a limit "
-                "point: a solver failure on a smooth stretch of the branch, not a snap (other "
-                "solver options or a smaller minimum step may pass it)."
-            )
-        return (
+        stop = (
             f"{control.name} control cannot continue past {control.name} = {c:.8g} "
             f"(p = {p:.6g} MPa, V = {v:.6g} mm^3): Newton failed ({reason}) down to the minimum "
-            f"step{slope}. This is {hint}"
+            f"step{slope}"
         )
+        if path.fold_predicted is False:
+            return (
+                f"{stop}, but the last states do not bend back towards a limit point: a solver "
+                "failure on a smooth stretch of the branch, not a snap (other solver options or "
+                "a smaller minimum step may pass it)."
+            )
+        return f"{stop}. This is {hint}"
 
     def _bridge_gas_jump(self, path: PathResult, gas: GasControl, m_star: float) -> None:
         """Carry the gas cavity across a snap to the far equilibrium with gas amount ``m_star``.
