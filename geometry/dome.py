@@ -63,7 +63,7 @@ import math
 import os
 import time
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -113,6 +113,11 @@ def validate(geometry: DomeGeometry, mesh: MeshOptions, variant: str) -> None:
     check_choice("mesh.variant", variant, VARIANTS)
     geometry.validate()
     mesh.validate(geometry)
+    if geometry.imperfection and variant != "full":
+        raise SettingsError(
+            f"geometry.imperfection = {geometry.imperfection!r} breaks the mirror symmetry: "
+            f"it needs the full variant, not {variant!r}"
+        )
     if variant == "axisymmetric":
         if geometry.s != 0:
             raise SettingsError(
@@ -619,6 +624,30 @@ def build_dome_model(
     """
     if validate_first:
         validate(geometry, mesh, variant)
+    if variant == "full" and (mesh.mirror or geometry.imperfection):
+        perfect = replace(geometry, imperfection=0.0)
+        info = build_dome_model(
+            perfect, mesh, "half" if mesh.mirror else "full", validate_first=False
+        )
+        t0 = time.perf_counter()
+        if mesh.mirror:
+            _mirror_half_model(info["gdim"])
+            info["cad_volumes"] = {k: 2 * n for k, n in info["cad_volumes"].items()}
+            info["facet_tags"].pop("symmetry", None)
+        if geometry.imperfection:
+            _shear_nodes(geometry)
+        info.update(
+            variant="full",
+            mirrored=mesh.mirror,
+            geometry=geometry.to_dict(),
+            derived=geometry.derived(),
+            quality=quality_report(info["gdim"], raise_on_invalid=True),
+        )
+        info["timing"]["mirror"] = time.perf_counter() - t0
+        info["timing"]["total"] += info["timing"]["mirror"]
+        if msh_path is not None:
+            gmsh.write(str(msh_path))
+        return info
     t0 = time.perf_counter()
     groups, dim = _build_cad(geometry, mesh, variant)
     t_cad = time.perf_counter()
@@ -663,6 +692,96 @@ def build_dome_model(
         "cad_volumes": {k: len(groups.get(v, [])) for k, v in CELL_TAGS.items() if groups.get(v)},
         "timing": {"cad": t_cad - t0, "mesh": t_mesh - t_cad, "total": time.perf_counter() - t0},
     }
+
+
+# Node orders of the mirror image of a gmsh element (vertices 1 and 2 swapped, so that the
+# image is positively oriented again; tet10 edge nodes 4-9 on edges 01 12 02 03 23 13).
+_MIRRORED_NODE_ORDER = {
+    4: [0, 2, 1, 3],  # tet4
+    11: [0, 2, 1, 3, 6, 5, 4, 7, 9, 8],  # tet10
+    2: [0, 2, 1],  # tri3
+    9: [0, 2, 1, 5, 4, 3],  # tri6 (edge nodes 3-5 on edges 01 12 20)
+}
+
+
+def _mirror_half_model(dim: int) -> None:
+    """Replace the current meshed half model by itself plus its mirror image in y = 0.
+
+    Every entity of a physical group (the ``symmetry`` facets excepted, which become interior)
+    gets a discrete copy holding its elements and one holding their mirror images, in the same
+    physical groups; the nodes on y = 0 are shared (their y is set to 0 exactly). The result is
+    a new current model with discrete entities only, ready for ``model_to_mesh``.
+    """
+    half = gmsh.model.getCurrent()
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    node_tags = np.asarray(node_tags, dtype=np.int64)
+    coords = np.asarray(coords).reshape(-1, 3).copy()
+    extent = float(np.ptp(coords, axis=0).max())
+    on_plane = np.abs(coords[:, 1]) <= 1e-9 * extent
+    coords[on_plane, 1] = 0.0
+    # New node tags 1..n (model_to_mesh wants them contiguous), the images n + 1, n + 2, ...
+    n = node_tags.size
+    images = ~on_plane
+    renumber = np.zeros(int(node_tags.max()) + 1, dtype=np.int64)
+    renumber[node_tags] = np.arange(1, n + 1)
+    image = np.zeros_like(renumber)
+    image[node_tags] = renumber[node_tags]
+    image[node_tags[images]] = n + 1 + np.arange(int(images.sum()))
+    # Entity -> (its physical groups, its element blocks); an entity may be in several groups.
+    entities: dict[tuple[int, int], list[int]] = {}
+    names: dict[tuple[int, int], str] = {}
+    for d, ptag in gmsh.model.getPhysicalGroups():
+        if d == dim - 1 and ptag == SYMMETRY:
+            continue
+        names[(d, ptag)] = gmsh.model.getPhysicalName(d, ptag)
+        for ent in gmsh.model.getEntitiesForPhysicalGroup(d, ptag):
+            entities.setdefault((d, int(ent)), []).append(ptag)
+    blocks = {
+        key: [
+            (int(t), np.asarray(n, np.int64))
+            for t, n in zip(*gmsh.model.mesh.getElements(*key)[::2], strict=True)
+        ]
+        for key in entities
+    }
+    gmsh.model.add(f"{half}_mirrored")
+    members: dict[tuple[int, int], list[int]] = {key: [] for key in names}
+    new_entities = []
+    for (d, ent), ptags in entities.items():
+        for mirrored in (False, True):
+            tag = gmsh.model.addDiscreteEntity(d)
+            new_entities.append((d, tag, ent, mirrored))
+            for ptag in ptags:
+                members[(d, ptag)].append(tag)
+    holder = next(tag for d, tag, _, _ in new_entities if d == dim)
+    gmsh.model.mesh.addNodes(
+        dim,
+        holder,
+        np.concatenate([renumber[node_tags], image[node_tags[images]]]),
+        np.concatenate([coords, coords[images] * [1.0, -1.0, 1.0]]).ravel(),
+    )
+    for d, tag, ent, mirrored in new_entities:
+        for etype, nodes in blocks[(d, ent)]:
+            if mirrored:
+                order = _MIRRORED_NODE_ORDER[etype]
+                nodes = image[nodes].reshape(-1, len(order))[:, order].ravel()
+            else:
+                nodes = renumber[nodes]
+            gmsh.model.mesh.addElementsByType(tag, etype, [], nodes)
+    for (d, ptag), tags in members.items():
+        gmsh.model.addPhysicalGroup(d, tags, ptag, name=names[(d, ptag)])
+    new = gmsh.model.getCurrent()
+    gmsh.model.setCurrent(half)
+    gmsh.model.remove()
+    gmsh.model.setCurrent(new)
+
+
+def _shear_nodes(geometry: DomeGeometry) -> None:
+    """Move every node of the current model by the imperfection's shear (see DomeGeometry)."""
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    x = np.asarray(coords).reshape(-1, 3)
+    y = geometry.sheared_y(x[:, 2], x[:, 1])
+    for tag, xi, yi, zi in zip(tags, x[:, 0], y, x[:, 2], strict=True):
+        gmsh.model.mesh.setNode(int(tag), [xi, yi, zi], [])
 
 
 _MESH_CACHE: list[Path] = []

@@ -83,6 +83,10 @@ class DomeGeometry:
         tip_extra_thickness: Extra tip thickness added on its upper (pillar) side; the tip
             is t + tip_extra_thickness thick (cap: the tip's upper face translated by +z).
         density: Mass density (t/mm^3); Smooth-Sil 950 is 1.24e-9.
+        imperfection: Lateral offset of the apex out of the mirror plane (mm): the meshed
+            dome is sheared, y -> y - imperfection z / h (the clamp plane z = 0 fixed, volumes
+            kept, the apex moved to (s, imperfection, -h), a horizontal face moved sideways);
+            a controlled break of the mirror symmetry for the full variant (0: none).
     """
 
     D: float = 10.0
@@ -97,6 +101,7 @@ class DomeGeometry:
     pillar_diameter: float = 2.0
     pillar: str = "rigid"
     tip_extra_thickness: float = 0.0
+    imperfection: float = 0.0
     density: float = SMOOTH_SIL_950_DENSITY
 
     # -- settings I/O ------------------------------------------------------------------
@@ -164,6 +169,12 @@ class DomeGeometry:
         )
         check_choice(g + "pillar", self.pillar, ("rigid", "soft"))
         _range(g + "density", self.density, 0.0, low_open=True)
+        _range(g + "imperfection", self.imperfection, -t, t, why="|imperfection| <= t")
+        if self.imperfection and self.pillar != "rigid":
+            raise SettingsError(
+                f"{g}imperfection = {self.imperfection!r} needs geometry.pillar = 'rigid' (the "
+                "shear would bend a meshed pillar)"
+            )
         need = math.ceil((self._wetted["edge_radius_max"] - 0.5 * D) * 1e4) / 1e4
         _range(
             g + "chamber_clearance",
@@ -236,7 +247,7 @@ class DomeGeometry:
 
         For the cap it is the apex of the outer surface, where the normal is (0, 0, 1).
         """
-        return (self.s, 0.0, self.tip_top_z)
+        return (self.s, self.sheared_y(self.tip_top_z), self.tip_top_z)
 
     @property
     def pillar_axis(self) -> tuple[float, float, float]:
@@ -246,7 +257,11 @@ class DomeGeometry:
     @property
     def pillar_tip(self) -> tuple[float, float, float]:
         """Pillar tip point in the reference configuration: base + H axis."""
-        return (self.s, 0.0, self.tip_top_z + self.H)
+        return (self.s, self.sheared_y(self.tip_top_z), self.tip_top_z + self.H)
+
+    def sheared_y(self, z, y=0.0):
+        """The y of a dome point (y, z) after the imperfection's shear (pillar: z of its base)."""
+        return y - self.imperfection * z / self.h
 
     @cached_property
     def _wetted(self) -> dict[str, float]:
@@ -413,6 +428,10 @@ class MeshOptions:
         refine_distance: Distance (mm, from those edges) over which the size grows back.
         optimize: Run gmsh's optimiser (Netgen for order 1, high-order optimiser if order 2
             has elements with a non-positive scaled Jacobian).
+        mirror: Full variant: mesh the half model and add its mirror image in y = 0, so that
+            the mesh is mirror-symmetric and the only asymmetry is the one the solution
+            develops (false: the full solid meshed freely, whose unsymmetric mesh is an
+            uncontrolled imperfection). Ignored by the other variants.
     """
 
     size: float = 0.35
@@ -421,6 +440,7 @@ class MeshOptions:
     refine_factor: float = 0.5
     refine_distance: float = 1.0
     optimize: bool = True
+    mirror: bool = True
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> MeshOptions:
@@ -454,6 +474,7 @@ class MeshOptions:
         _range(m + "size", self.size, t / 20.0, why="at least t/20 (a sane mesh)")
         _range(m + "refine_factor", self.refine_factor, 0.05, 1.0)
         _range(m + "refine_distance", self.refine_distance, 0.0, low_open=True)
-        if not isinstance(self.optimize, bool):
-            raise SettingsError(f"{m}optimize must be true or false, got {self.optimize!r}")
+        for flag in ("optimize", "mirror"):
+            if not isinstance(getattr(self, flag), bool):
+                raise SettingsError(f"{m}{flag} must be true or false, got {getattr(self, flag)!r}")
         return self

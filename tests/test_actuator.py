@@ -230,3 +230,51 @@ def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
     assert abs(loop - released) < 1e-3 * q["W_in_mJ"]
     assert abs(q["W_in_mJ"] - q["W_out_mJ"] - released) < 1e-8 * q["W_in_mJ"]
     assert q["W_in_mJ"] == pytest.approx(q["W_in_trapezoid_mJ"], rel=2e-3)
+
+
+def _inflate(variant: str, mirror: bool, volumes) -> dict:
+    """The eccentric thick dome of SMALL (s = 2) inflated under volume control to ``volumes``."""
+    from workbench.actuator import ActuatorModel
+    from workbench.cavity import VolumeControl
+
+    overrides = [
+        *DEVICE,
+        "geometry.s=2.0",
+        f"model.variant={variant}",
+        f"mesh.mirror={str(mirror).lower()}",
+    ]
+    settings = ActuatorSettings.from_scene(
+        load_scene("studies/scenes/eccentric_dome.toml", overrides)
+    )
+    model = ActuatorModel(MPI.COMM_WORLD, settings)
+    pb = model.problem
+    v0 = model.rest_volume
+    pressure, tip = [], []
+    for dv in volumes:
+        pb.control = VolumeControl(target=v0 + dv)
+        assert pb.solve().converged
+        pressure.append(pb.cavity_pressure())
+        tip.append(model.pillar()[0])
+    return {"v0": v0, "pressure": np.array(pressure), "tip": np.array(tip), "model": model}
+
+
+def test_half_model_equals_the_mirrored_full_model_on_the_symmetric_branch():
+    # The full model meshed as the half mesh plus its mirror image (mesh.mirror) is the half
+    # model's discretisation doubled: on a branch that keeps the mirror symmetry both give the
+    # same cavity pressure to solver tolerance and the same pillar tip, which stays in the
+    # mirror plane, for the eccentric dome (s = 2). Measured (8.2k / 15.9k dofs): pressures
+    # equal to 6e-13 relative, tips to 2e-14 mm, tip |y| 5e-15 mm; tolerances 1e-9. The freely
+    # meshed full model (mesh.mirror = false, 14.6k dofs) agrees only to its discretisation
+    # error (measured 0.09-0.26 %, bound 1 %) and its tip leaves the plane (2e-5 mm, bound
+    # > 1e-6): the unsymmetric mesh is an imperfection.
+    volumes = [1.0, 2.0, 4.0, 6.0]
+    half = _inflate("half", True, volumes)
+    mirrored = _inflate("full", True, volumes)
+    free = _inflate("full", False, volumes)
+    assert mirrored["v0"] == pytest.approx(half["v0"], rel=1e-12)
+    assert np.all(half["pressure"] > 0) and np.all(np.diff(half["pressure"]) > 0)
+    np.testing.assert_allclose(mirrored["pressure"], half["pressure"], rtol=1e-9)
+    np.testing.assert_allclose(mirrored["tip"], half["tip"], atol=1e-9)
+    assert np.max(np.abs(mirrored["tip"][:, 1])) < 1e-9
+    np.testing.assert_allclose(free["pressure"], half["pressure"], rtol=1e-2)
+    assert np.max(np.abs(free["tip"][:, 1])) > 1e-6

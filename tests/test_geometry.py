@@ -93,7 +93,7 @@ def concentric_full(request):
 def eccentric_pair(request):
     g = DomeGeometry(s=2.0, profile=request.param)
     m = MeshOptions(size=0.5)
-    full = build_actuator_mesh(COMM, g, m, "full")
+    full = build_actuator_mesh(COMM, g, MeshOptions(size=0.5, mirror=False), "full")
     half = build_actuator_mesh(COMM, g, m, "half")
     return g, full, half, integrals(*full), integrals(*half)
 
@@ -407,6 +407,69 @@ def test_half_plus_mirror_equals_full(eccentric_pair):
     assert area > 0.0
     assert ny == pytest.approx(-area, rel=1e-12)
     assert y2 == pytest.approx(0.0, abs=1e-20)
+
+
+def test_mirrored_full_mesh_is_the_half_mesh_and_its_image(eccentric_pair):
+    # mesh.mirror (the full variant's default): the half mesh plus its mirror image in y = 0,
+    # the plane's nodes shared. Every node has its image (distance 0 up to round-off), twice
+    # the half's cells, the same groups without "symmetry", every integral exactly twice the
+    # half's (1e-12), and no inverted cells (the images are reordered to positive orientation).
+    from scipy.spatial import cKDTree
+
+    g, _, (mdh, infoh), _, half = eccentric_pair
+    md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), "full")
+    assert info["mirrored"] is True and info["variant"] == "full"
+    x = md.mesh.geometry.x
+    distance, _ = cKDTree(x).query(x * [1.0, -1.0, 1.0])
+    assert distance.max() < 1e-12
+    cells = md.mesh.topology.index_map(3).size_global
+    assert cells == 2 * mdh.mesh.topology.index_map(3).size_global
+    assert set(info["facet_tags"]) == set(infoh["facet_tags"]) - {"symmetry"}
+    assert info["quality"]["n_inverted"] == 0
+    got = integrals(md, info)
+    for key in ("shell", "tip", "bowl", "wetted_area", "outer_area"):
+        assert got[key] == pytest.approx(2.0 * half[key], rel=1e-12), key
+    # positively oriented cells: det of the affine part of every cell > 0
+    v = x[md.mesh.geometry.dofmaps[0][:, :4]]
+    det = np.linalg.det(np.stack([v[:, i] - v[:, 0] for i in (1, 2, 3)], axis=1))
+    assert np.all(det > 0) or np.all(det < 0)
+
+
+def test_imperfection_shears_the_full_mesh_keeping_volumes(eccentric_pair):
+    # geometry.imperfection = e: y -> y - e z / h on the mirrored full mesh. A shear that fixes
+    # the clamp plane keeps every volume (shell, tip, cavity bowl: 2 x the half's to 1e-12);
+    # every node is a node of the half mesh or of its image, moved by -e z / h in y; the pillar
+    # base moves by -e z_top / h.
+    from scipy.spatial import cKDTree
+
+    g, _, (mdh, _), _, half = eccentric_pair
+    e = 0.02
+    imperfect = DomeGeometry(s=g.s, profile=g.profile, imperfection=e)
+    md, info = build_actuator_mesh(COMM, imperfect, MeshOptions(size=0.5), "full")
+    got = integrals(md, info)
+    for key in ("shell", "tip", "bowl"):
+        assert got[key] == pytest.approx(2.0 * half[key], rel=1e-12), key
+    xh = mdh.mesh.geometry.x
+    perfect = cKDTree(np.vstack([xh, xh * [1.0, -1.0, 1.0]]))
+    x = md.mesh.geometry.x.copy()
+    assert np.abs(x[:, 1]).max() > 0
+    x[:, 1] += e * x[:, 2] / g.h
+    assert perfect.query(x)[0].max() < 1e-12
+    base = info["derived"]["pillar"]["base"]
+    assert base[1] == pytest.approx(-e * base[2] / g.h, rel=1e-12) and base[1] > 0
+
+
+@pytest.mark.parametrize(
+    "geometry, variant, match",
+    [
+        ({"imperfection": 0.01}, "half", "geometry.imperfection"),
+        ({"imperfection": 0.3}, "full", "geometry.imperfection"),
+        ({"imperfection": 0.01, "pillar": "soft"}, "full", "geometry.imperfection"),
+    ],
+)
+def test_bad_imperfection_is_rejected_before_meshing(geometry, variant, match):
+    with pytest.raises(SettingsError, match=match):
+        build_actuator_mesh(COMM, DomeGeometry(**geometry), MeshOptions(size=0.5), variant)
 
 
 def test_axisymmetric_revolved_equals_full(concentric_full):

@@ -413,9 +413,11 @@ class ActuatorModel:
         if self.comm.rank == 0:
             X = np.concatenate(X_all)
             x = np.concatenate(x_all)
-            if self.settings.variant == "half":  # mirror the half face: the fit sees the whole disc
+            if self.settings.variant == "half":  # mirror the half face: the fit sees the whole
+                # disc, each node once (the nodes on the plane are their own images)
                 mirror = np.array([1.0, -1.0, 1.0])
-                X, x = np.vstack([X, X * mirror]), np.vstack([x, x * mirror])
+                off = np.abs(X[:, 1]) > 1e-9 * np.abs(X).max()
+                X, x = np.vstack([X, X[off] * mirror]), np.vstack([x, x[off] * mirror])
             C, c = X.mean(axis=0), x.mean(axis=0)
             H = (X - C).T @ (x - c)
             U, _, Vt = np.linalg.svd(H)
