@@ -36,6 +36,11 @@ from workbench.relaxation import RelaxationSettings, device_energy, relax
 from workbench.stepping import PathFollower, PathPoint, StepSettings
 
 UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
+# A relaxation from a bifurcation that releases at most this fraction of the strain energy is
+# a switch onto a stable branch leaving it (supercritical), not a snap. Measured on the
+# mirrored full reference dome (mesh 0.5): 1.2e-8 at its antisymmetric bifurcation; its
+# snaps release 16 % and 8 % (the half model at mesh 0.5).
+SWITCH_ENERGY = 1e-6
 
 
 @dataclass
@@ -415,12 +420,29 @@ class DeviceCycleRunner:
                 if device != "volume"
                 else 0.5 * (origin[1] + p_to) * (v_to - origin[0])
             )
+            released = u_from - u_to + across
             event.update(
                 to_volume=v_to,
                 to_pressure=p_to,
                 landing_state=index,
-                energy_released_mJ=u_from - u_to + across,
+                energy_released_mJ=released,
             )
+            if kind == "bifurcation" and released <= SWITCH_ENERGY * abs(u_from):
+                # The kick along the critical mode came to rest next to the bifurcation with
+                # nothing released: a stable branch leaves it, which the device follows
+                # continuously (no jump, no share of the loop).
+                event["type"] = "branch switch"
+                self.events.append(event)
+                info(
+                    self.comm,
+                    f"  {device} {phase}: stable bifurcation at {device} = {c_snap:.6g} "
+                    f"{UNITS[device]} (V - V0 = {v_to - self.rest_volume:.4g} mm^3, "
+                    f"p = {p_to / MBAR:.3f} mbar): the cycle follows the branch that leaves it "
+                    f"({released:.3g} mJ released, {result.travel:.3g} mm travelled, "
+                    f"{result.steps} pseudo-time steps)",
+                )
+                first_step = 0.1 * max_step
+                continue
             self.events.append(event)
             cycle["jumps"].append(
                 Jump(phase, c_snap, origin[0], origin[1], v_to, p_to, index_stable, index)
