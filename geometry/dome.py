@@ -612,7 +612,9 @@ def build_dome_model(
     Args:
         geometry: The dome parameters.
         mesh: Mesh options.
-        variant: ``"full"``, ``"half"`` or ``"axisymmetric"``.
+        variant: ``"full"``, ``"half"`` or ``"axisymmetric"``. The full variant with
+            ``mesh.mirror`` is the half model's mesh plus its mirror image; with
+            ``geometry.imperfection`` its nodes are then sheared.
         msh_path: If given, write the mesh there (gmsh .msh 4.1).
         validate_first: Run :func:`validate` (skip only if already done).
 
@@ -738,8 +740,8 @@ def _mirror_half_model(dim: int) -> None:
             entities.setdefault((d, int(ent)), []).append(ptag)
     blocks = {
         key: [
-            (int(t), np.asarray(n, np.int64))
-            for t, n in zip(*gmsh.model.mesh.getElements(*key)[::2], strict=True)
+            (int(etype), np.asarray(nodes, np.int64))
+            for etype, nodes in zip(*gmsh.model.mesh.getElements(*key)[::2], strict=True)
         ]
         for key in entities
     }
