@@ -19,10 +19,13 @@ from workbench.commands.run import load_scene
 # Without the split the same mesh is too stiff, 149.7 mbar (mesh 0.6: 139.6), and under volume
 # control the cap tilts smoothly instead of snapping at its fold.
 # The path method's arc-length corrections need the backtracking line search (with full steps
-# they turn onto other solutions of the hyperplane: "turn of 69 deg > 60" on this cap).
+# they turn onto other solutions of the hyperplane: "turn of 69 deg > 60" on this cap) and the
+# fail-fast limit it was measured with (8 fresh Jacobians; at the scene's 5 the arc length
+# loses the path of this cap at V = 205.0 mm^3: "turn of 88 deg > 60" down to the minimum step).
 SMALL = [
     "loading.method=path",
     "solver.petsc.snes_linesearch_type=bt",
+    "solver.max_jacobians=8",
     "loading.devices=['pressure', 'volume', 'gas']",
     "material.split=isochoric",
     "fidelity.error_estimate=false",
@@ -165,7 +168,9 @@ DEVICE = [
     *[
         o
         for o in SMALL
-        if not o.startswith(("loading.method", "loading.devices", "solver.petsc.snes_linesearch"))
+        if not o.startswith(
+            ("loading.method", "loading.devices", "solver.petsc.snes_linesearch", "solver.max_jac")
+        )
     ],
     "loading.method=device",
     "loading.devices=['volume']",
