@@ -283,3 +283,73 @@ def test_half_model_equals_the_mirrored_full_model_on_the_symmetric_branch():
     assert np.max(np.abs(mirrored["tip"][:, 1])) < 1e-9
     np.testing.assert_allclose(free["pressure"], half["pressure"], rtol=1e-2)
     assert np.max(np.abs(free["tip"][:, 1])) > 1e-6
+
+
+@pytest.mark.mpi
+def test_mirror_map_carries_states_between_the_half_and_the_full_model():
+    # The mirror follower's map (workbench.mirror), on 1 rank and under mpirun -n 2 (the two
+    # models partitioned independently): the half state extended by the mirror is the full
+    # model's solution, the full state restricted to y >= 0 is the half model's, and the
+    # symmetric state has no antisymmetric part, all to solver tolerance (measured 6e-14 mm;
+    # bound 1e-10 mm, the largest displacement is 0.2 mm); a bump of 1e-3 mm on y < 0 is an
+    # antisymmetric part of 0.5e-3 mm, to round-off.
+    from workbench.mirror import MirrorMap, owned_dof_coordinates
+
+    half, mirrored = _inflate("half", True, [4.0]), _inflate("full", True, [4.0])
+    pb_half, pb_full = half["model"].problem, mirrored["model"].problem
+    mirror_map = MirrorMap(MPI.COMM_WORLD, pb_half, pb_full)
+    x_half, x_full = pb_half.get_state(), pb_full.get_state()
+    assert pb_full.max_displacement(x_full) > 0.1
+    assert pb_full.max_displacement(mirror_map.extend(x_half) - x_full) < 1e-10
+    assert pb_half.max_displacement(mirror_map.restrict(x_full) - x_half) < 1e-10
+    assert mirror_map.asymmetry(x_full) < 1e-10
+    n = pb_full.system.n_owned
+    coords, kind = owned_dof_coordinates(pb_full)
+    bump = np.zeros_like(x_full)
+    bump[:n][(coords[:, 1] < -1e-6) & (kind < 3)] = 1e-3  # displacement entries on y < 0
+    assert mirror_map.asymmetry(x_full + bump) == pytest.approx(0.5e-3, rel=1e-12)
+
+
+def test_mirror_follower_hands_the_cycle_to_the_full_model_and_back(monkeypatch):
+    # The hand-over mechanics of stability.mirror = "follow" on the thick eccentric dome
+    # (s = 2) along its smooth, mirror-symmetric branch, with the loss of symmetry forced at
+    # V - V0 >= 2 mm^3 of 4 (a real one is dearer: the reference dome's, README): the half state is
+    # extended to the mirrored full model, which steps the rest of the loading; the unloading
+    # starts on a symmetric state, so it goes back to the half model. On a symmetric branch
+    # both models are one discretisation, so the cycle must be the half model's own: W_in from
+    # the stored energies equal to solver tolerance (1e-8 relative; the full model's energy
+    # is the whole dome's, the half's twice its half), the full model's states stable in the
+    # half model's count (its negative pivots shifted to the half's offset), back at rest.
+    from workbench.mirror import MirrorFollower
+
+    overrides = [*DEVICE, "geometry.s=2.0", "loading.volume_change=4.0"]
+    scene = load_scene("studies/scenes/eccentric_dome.toml", overrides)
+    half_only = trace(MPI.COMM_WORLD, ActuatorSettings.from_scene(scene), show_progress=False)
+
+    def forced(self, index):
+        v = self.records[index]["cavity_volume"] - self.records[0]["cavity_volume"]
+        return v >= 2.0 and not self.handovers
+
+    monkeypatch.setattr(MirrorFollower, "breaks_at", forced)
+    scene = load_scene(
+        "studies/scenes/eccentric_dome.toml", [*overrides, "stability.mirror=follow"]
+    )
+    followed = trace(MPI.COMM_WORLD, ActuatorSettings.from_scene(scene), show_progress=False)
+    assert half_only["status"] == followed["status"] == "complete"
+    a = followed["arrays"]
+    verdict = followed["mirror_symmetry"]
+    assert [h["to"] for h in verdict["handovers"]] == ["full", "half"]
+    full_states = np.nonzero(a["full_model"])[0]
+    assert len(full_states) >= 2 and verdict["full_model_states"] == len(full_states)
+    # the full model takes over from the last state before the forced loss (V - V0 < 2)
+    handover = verdict["handovers"][0]["state"]
+    assert a["cavity_volume"][handover] - a["cavity_volume"][0] < 2.0
+    assert full_states[0] == handover + 2  # the state that "broke" is recorded, then left
+    assert followed["dofs_full_model"] > 1.9 * followed["dofs"]
+    cycle, reference = followed["cycles"]["volume"], half_only["cycles"]["volume"]
+    assert len(cycle.jumps) == len(reference.jumps) == 0
+    assert cycle.work_in == pytest.approx(reference.work_in, rel=1e-8)
+    assert cycle.work_out == pytest.approx(reference.work_out, rel=1e-8)
+    positions = np.concatenate([cycle.loading_positions, cycle.unloading_positions]).astype(int)
+    assert np.all(followed["stability"]["unstable"]["volume"][positions] == 0)
+    assert cycle.unloading_volume[-1] == pytest.approx(cycle.loading_volume[0], rel=1e-10)

@@ -39,6 +39,7 @@ def test_reference_scene_resolves():
         ("snap.min_shift=-1.0", "snap.min_shift"),
         ("snap.metric='l2'", "snap.metric"),
         ("material.split='flory'", "material.split"),
+        ("stability.mirror='always'", "stability.mirror"),
     ],
 )
 def test_bad_values_are_named(override, message):
@@ -55,6 +56,15 @@ def test_device_method_and_branching_need_the_inertia_count():
         ActuatorSettings.from_scene(
             load_scene(SCENE, ["loading.method='path'", "stability.inertia=false"])
         )
+
+
+def test_mirror_follower_needs_the_device_method():
+    with pytest.raises(SettingsError, match="stability.mirror = 'follow' needs loading.method"):
+        ActuatorSettings.from_scene(
+            load_scene(SCENE, ["loading.method='path'", "stability.mirror='follow'"])
+        )
+    settings = ActuatorSettings.from_scene(load_scene(SCENE, ["stability.mirror='follow'"]))
+    assert settings.mirror_follow and settings.mirror_check
 
 
 def test_unknown_keys_are_named():

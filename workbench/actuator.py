@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,7 @@ from workbench.dynamics import DynamicSettings
 from workbench.hysteresis import along_path, device_cycle, loop_area
 from workbench.log import info, progress
 from workbench.materials import NeoHookean
+from workbench.mirror import Discretisation, MirrorFollower, MirrorMap
 from workbench.problem import CavityProblem, Formulation
 from workbench.relaxation import RelaxationTerm
 from workbench.stability import (
@@ -117,6 +118,9 @@ class ActuatorSettings:
             geometry admits, 2.5 t for P2).
         stability: Count unstable modes per device at every state (one LDL^T each).
         mirror_check: Half model: also count the antisymmetric modes (a second LDL^T).
+        mirror_follow: Half model, device method: step the mirrored full model wherever an
+            antisymmetric mode is unstable (``stability.mirror = "follow"``,
+            :class:`workbench.mirror.MirrorFollower`).
         dynamics: The optional dynamic flux cycle (``[dynamics]``, :mod:`workbench.dynamics`).
         branching: Branch switching at bifurcations (``[branching]``,
             :mod:`workbench.branching`); needs the stability probe.
@@ -145,6 +149,7 @@ class ActuatorSettings:
     coarse_factor: float = 1.5
     stability: bool = True
     mirror_check: bool = True
+    mirror_follow: bool = False
     dynamics: DynamicSettings = field(default_factory=DynamicSettings)
     branching: BranchSettings = field(default_factory=BranchSettings)
     cycle: CycleSettings = field(default_factory=CycleSettings)
@@ -218,6 +223,17 @@ class ActuatorSettings:
         check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
         stability = scene.get("stability", {})
         check_keys("stability", stability, ["inertia", "mirror"])
+        mirror = stability.get("mirror", True)
+        if mirror not in (True, False, "follow"):
+            raise SettingsError(
+                f"stability.mirror = {mirror!r} must be true (count the antisymmetric modes), "
+                "false or 'follow' (also step the mirrored full model where one is unstable)"
+            )
+        if mirror == "follow" and method != "device":
+            raise SettingsError(
+                "stability.mirror = 'follow' needs loading.method = 'device' (the path method "
+                "cannot hand its path to the full model: use model.variant = 'full')"
+            )
         if method == "device" and not stability.get("inertia", True):
             raise SettingsError(
                 "loading.method = 'device' needs stability.inertia = true (the inertia count "
@@ -276,7 +292,8 @@ class ActuatorSettings:
                 low_open=True,
             ),
             stability=bool(stability.get("inertia", True)),
-            mirror_check=bool(stability.get("mirror", True)),
+            mirror_check=mirror in (True, "follow"),
+            mirror_follow=mirror == "follow" and variant == "half",
             dynamics=DynamicSettings.from_dict(scene.get("dynamics", {})),
             branching=BranchSettings.from_dict(
                 scene.get("branching", {}), stability=bool(stability.get("inertia", True))
@@ -485,76 +502,115 @@ def trace(
     model.enable_jacobian_reuse()
     v0 = model.rest_volume
     records: list[dict] = []
+    models = [model]  # the half model and, once the mirror follower needs it, the full one
     timing = {"stability": 0.0, "jacobians": 0}
     writer = None
     if settings.fields and out is not None:
         from dolfinx.io import VTXWriter
 
         writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
-
-    probe = InertiaProbe(pb) if settings.stability else None
-    probe_block = probe.matrix.duplicate() if probe is not None else None
-    mirror_probe = (
-        AntisymmetricProbe(pb, model.mirror_problem) if model.mirror_problem is not None else None
-    )
     gas = (settings.dead_volume, settings.p_atm)
+    probes = []  # (probe, its matrix block) of each model, destroyed at the end
 
-    def observe(problem, point) -> tuple[int, int]:
-        """Record a state; returns its index and the negative pivots under its device."""
-        tip, tilt = model.pillar()
-        left, right = model.flank_strains()
-        t_probe = time.perf_counter()
-        n_neg = n_anti = -1
-        device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
-        if probe is not None:
-            # One assembly of K per state; each probe applies its own Dirichlet rows and border.
-            field_block = assemble_unconstrained(problem, probe_block)
-            n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
-            if n_neg is None:
-                n_neg = probe.negative_pivots(field_block, device, gas)
-            if mirror_probe is not None:
-                n_anti = mirror_probe.negative_pivots(field_block)
-        timing["stability"] += time.perf_counter() - t_probe
-        records.append(
-            {
-                "negative_pivots": n_neg,
-                "antisymmetric_negative_pivots": n_anti,
-                "device": DEVICE_CODES[point.device],
-                "cavity_volume": point.volume,
-                "pressure": point.pressure,
-                "control": point.control,
-                "newton_iterations": point.iterations,
-                # Fresh Jacobians (= numerical LU factorisations) since the previous state,
-                # failed steps and snaps included: with Jacobian reuse the cost of a state.
-                "jacobians": problem.system.timings.jacobians - timing["jacobians"],
-                "step_wall_time": point.wall_time,
-                "predictor_error": point.correction,
-                "pillar_tip_x": tip[0],
-                "pillar_tip_y": tip[1],
-                "pillar_tip_z": tip[2],
-                "tilt_deg": tilt,
-                "flank_strain_shallow": left,
-                "flank_strain_steep": right,
-                "strain_energy": problem.strain_energy(),
-            }
-        )
-        if settings.frames:
-            model.store_frame()
-        if writer is not None:
-            writer.write(float(len(records)))
-        info(
-            comm,
-            f"  state {len(records):3d} ({point.device}): V - V0 = {point.volume - v0:9.4f} "
-            f"mm^3, p = {point.pressure / MBAR:8.3f} mbar, tip z = {tip[2]:7.3f} mm, "
-            f"tilt = {tilt:6.2f} deg, {point.iterations} its, {records[-1]['jacobians']} LUs"
-            + (f", predictor off by {point.correction:.3g} mm" if point.correction >= 0 else ""),
-        )
-        timing["jacobians"] = problem.system.timings.jacobians
-        return len(records) - 1, n_neg
+    def recorder(m: ActuatorModel, shift: dict | None = None, mirror_map=None):
+        """The ``observe`` of model ``m``: one record per state (index, negative pivots).
 
+        ``shift`` is added to the negative pivots (the full model's counts in the half
+        model's frame); with ``mirror_map`` the pictures and fields show the state's part on
+        y >= 0 in the half model (every frame on one mesh).
+        """
+        probe = InertiaProbe(m.problem) if settings.stability else None
+        block = probe.matrix.duplicate() if probe is not None else None
+        probes.append((probe, block))
+        mirror_probe = None
+        if m.mirror_problem is not None:
+            mirror_probe = AntisymmetricProbe(m.problem, m.mirror_problem)
+            probes.append((mirror_probe, None))
+        shift = shift or {}
+
+        def observe(problem, point) -> tuple[int, int]:
+            tip, tilt = m.pillar()
+            left, right = m.flank_strains()
+            t_probe = time.perf_counter()
+            n_neg = n_anti = -1
+            device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
+            if probe is not None:
+                # One assembly of K per state; each probe applies its own Dirichlet rows and
+                # border.
+                field_block = assemble_unconstrained(problem, block)
+                n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
+                if n_neg is None:
+                    n_neg = probe.negative_pivots(field_block, device, gas)
+                n_neg += shift.get(device, 0)
+                if mirror_probe is not None:
+                    n_anti = mirror_probe.negative_pivots(field_block)
+            timing["stability"] += time.perf_counter() - t_probe
+            jacobians = sum(mm.problem.system.timings.jacobians for mm in models)
+            records.append(
+                {
+                    "negative_pivots": n_neg,
+                    # -1: not counted (no mirror probe, or a state of the full model)
+                    "antisymmetric_negative_pivots": n_anti,
+                    "full_model": int(m is not model),
+                    "device": DEVICE_CODES[point.device],
+                    "cavity_volume": point.volume,
+                    "pressure": point.pressure,
+                    "control": point.control,
+                    "newton_iterations": point.iterations,
+                    # Fresh Jacobians (= numerical LU factorisations) since the previous
+                    # state, failed steps and snaps included: with Jacobian reuse the cost of
+                    # a state.
+                    "jacobians": jacobians - timing["jacobians"],
+                    "step_wall_time": point.wall_time,
+                    "predictor_error": point.correction,
+                    "pillar_tip_x": tip[0],
+                    "pillar_tip_y": tip[1],
+                    "pillar_tip_z": tip[2],
+                    "tilt_deg": tilt,
+                    "flank_strain_shallow": left,
+                    "flank_strain_steep": right,
+                    "strain_energy": problem.strain_energy(),
+                }
+            )
+            if mirror_map is not None and (settings.frames or writer is not None):
+                half_state = model.problem.state
+                n = model.problem.system.n_owned
+                half_state.x.array[:n] = mirror_map.restrict(problem.get_state())[:n]
+                half_state.x.scatter_forward()
+            if settings.frames:
+                model.store_frame()
+            if writer is not None:
+                model.sync_displacement()
+                writer.write(float(len(records)))
+            info(
+                comm,
+                f"  state {len(records):3d} ({point.device}"
+                f"{', full model' if m is not model else ''}): V - V0 = "
+                f"{point.volume - v0:9.4f} mm^3, p = {point.pressure / MBAR:8.3f} mbar, tip z = "
+                f"{tip[2]:7.3f} mm, tilt = {tilt:6.2f} deg, {point.iterations} its, "
+                f"{records[-1]['jacobians']} LUs"
+                + (
+                    f", predictor off by {point.correction:.3g} mm" if point.correction >= 0 else ""
+                ),
+            )
+            timing["jacobians"] = jacobians
+            return len(records) - 1, n_neg
+
+        return observe, probe
+
+    observe, probe = recorder(model)
+    mirror = None
+    if device_method and settings.mirror_follow:
+        mirror = MirrorFollower(
+            Discretisation(pb, model.relaxation, probe, observe),
+            lambda offset: _full_model(comm, settings, model, offset, models, recorder),
+            records,
+        )
     t0 = time.perf_counter()
     if device_method:
-        outcome = _run_device_cycles(comm, settings, model, probe, observe, records, show_progress)
+        outcome = _run_device_cycles(
+            comm, settings, model, probe, observe, records, show_progress, mirror
+        )
     else:
         outcome = _trace_path(comm, settings, model, probe, observe, records, show_progress)
     t_path = time.perf_counter() - t0
@@ -586,19 +642,24 @@ def trace(
                 settings.dead_volume,
                 settings.p_atm,
             )
-    if probe is not None:
-        probe.destroy()
-        probe_block.destroy()
-    mirror = None
-    if mirror_probe is not None:
-        mirror = _mirror_verdict(comm, arrays, v0)
-        mirror_probe.destroy()
-    timings = pb.system.timings
+    for p, block in probes:
+        if p is not None:
+            p.destroy()
+        if block is not None:
+            block.destroy()
+    verdict = None
+    if model.mirror_problem is not None:
+        verdict = _mirror_verdict(comm, arrays, v0, mirror)
+    totals = {
+        key: sum(getattr(m.problem.system.timings, key) for m in models)
+        for key in ("iterations", "jacobians", "residual", "jacobian", "linear_solve")
+    }
+    full = models[1] if len(models) > 1 else None
     return {
         "arrays": arrays,
         "cycles": outcome["cycles"],
         "stability": stability,
-        "mirror_symmetry": mirror,
+        "mirror_symmetry": verdict,
         "time_stability_s": timing["stability"],
         "status": outcome["status"],
         "message": outcome["message"],
@@ -609,21 +670,52 @@ def trace(
         "dofs": pb.num_dofs(),
         "cells": int(model.mesh_info["quality"]["n_cells"]),
         "mesh_info": model.mesh_info,
+        "dofs_full_model": None if full is None else full.problem.num_dofs(),
+        # the full model's meshing and set-up count in the path time (paid when needed)
         "time_mesh_s": model.time_mesh,
         "time_setup_s": model.time_setup,
         "time_path_s": t_path,
         "time_total_s": time.perf_counter() - t_start,
-        "newton_iterations": int(timings.iterations),
-        "jacobians": int(timings.jacobians),
-        "time_residual_s": timings.residual,
-        "time_jacobian_s": timings.jacobian,
-        "time_linear_solve_s": timings.linear_solve,
+        "newton_iterations": int(totals["iterations"]),
+        "jacobians": int(totals["jacobians"]),
+        "time_residual_s": totals["residual"],
+        "time_jacobian_s": totals["jacobian"],
+        "time_linear_solve_s": totals["linear_solve"],
         "ranks": comm.size,
         "model": model,
     }
 
 
-def _run_device_cycles(comm, settings, model, probe, observe, records, show_progress) -> dict:
+def _full_model(comm, settings, half: ActuatorModel, offset: dict, models: list, recorder):
+    """The mirror follower's full model: the mirrored full mesh of the half model's geometry.
+
+    Its negative pivots are shifted by ``offset`` - its own counts at rest, so that both
+    models' counts share the half model's offset. Returns ``(Discretisation, MirrorMap)``.
+    """
+    full_settings = replace(
+        settings, variant="full", mesh=replace(settings.mesh, mirror=True), mirror_follow=False
+    )
+    t0 = time.perf_counter()
+    full = ActuatorModel(comm, full_settings, relaxation=True)
+    full.enable_jacobian_reuse()
+    models.append(full)
+    mirror_map = MirrorMap(comm, half.problem, full.problem)
+    at_rest = InertiaProbe(full.problem)
+    gas = (settings.dead_volume, settings.p_atm)
+    shift = {d: offset[d] - at_rest.negative_pivots(device=d, gas=gas) for d in offset}
+    at_rest.destroy()
+    observe, probe = recorder(full, shift, mirror_map)
+    info(
+        comm,
+        f"  full model: {full.problem.num_dofs()} dofs, meshed and set up in "
+        f"{time.perf_counter() - t0:.1f} s",
+    )
+    return Discretisation(full.problem, full.relaxation, probe, observe, shift), mirror_map
+
+
+def _run_device_cycles(
+    comm, settings, model, probe, observe, records, show_progress, mirror=None
+) -> dict:
     """Each device's cycle, stepped under that device (:mod:`workbench.device_cycle`).
 
     Volume control runs first (always: it fixes the others' ends): its inflation ends at
@@ -640,6 +732,7 @@ def _run_device_cycles(comm, settings, model, probe, observe, records, show_prog
         settings.cycle,
         settings.dead_volume,
         settings.p_atm,
+        mirror,
     )
     order = ["volume", *[d for d in settings.devices if d != "volume"]]
     cycles, messages = {}, []
@@ -697,25 +790,43 @@ def _device_stability(arrays: dict, outcome: dict, devices) -> dict:
     return {"unstable": unstable, "critical_points": events}
 
 
-def _mirror_verdict(comm, arrays: dict, v0: float) -> dict:
-    """Whether an antisymmetric mode became unstable at any state (the half model's check)."""
-    unstable_anti = (
-        arrays["antisymmetric_negative_pivots"] - arrays["antisymmetric_negative_pivots"][0]
-    )
+def _mirror_verdict(comm, arrays: dict, v0: float, follower=None) -> dict:
+    """Whether an antisymmetric mode became unstable at any state (the half model's check).
+
+    With the mirror follower, also where the full model took over and handed back.
+    """
+    anti = arrays["antisymmetric_negative_pivots"]
+    # -1: a state of the full model (its antisymmetric modes are not counted apart)
+    unstable_anti = np.where(anti >= 0, anti - anti[0], -1)
     arrays["unstable_antisymmetric_modes"] = unstable_anti
     broken = np.nonzero(unstable_anti > 0)[0]
     mirror = {"holds": len(broken) == 0}
+    if follower is not None:
+        mirror["handovers"] = follower.handovers
+        mirror["full_model_states"] = int(np.sum(arrays["full_model"]))
     if len(broken):
         i = int(broken[0])
+        where = (
+            f"(V - V0 = {arrays['cavity_volume'][i] - v0:.3f} mm^3, "
+            f"p = {arrays['pressure'][i] / MBAR:.3f} mbar)"
+        )
+        if follower is not None:
+            action = (
+                f"the mirrored full model stepped {mirror['full_model_states']} states there "
+                f"({len(follower.handovers)} hand-overs)"
+            )
+        else:
+            action = (
+                "the half model cannot follow it: run the full model beyond this point "
+                "(stability.mirror = 'follow', or model.variant = 'full')"
+            )
         mirror.update(
             first_state=i,
             volume=float(arrays["cavity_volume"][i]),
             pressure=float(arrays["pressure"][i]),
             message=(
                 f"mirror symmetry: an antisymmetric mode is unstable from state {i} on "
-                f"(V - V0 = {arrays['cavity_volume'][i] - v0:.3f} mm^3, "
-                f"p = {arrays['pressure'][i] / MBAR:.3f} mbar); the half model cannot follow "
-                "it: run the full model (model.variant = 'full') beyond this point"
+                f"{where}; {action}"
             ),
         )
         info(comm, mirror["message"])
@@ -853,6 +964,7 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "mirror_symmetry": result["mirror_symmetry"],
         "time_stability_s": result["time_stability_s"],
         "dofs": result["dofs"],
+        "dofs_full_model": result.get("dofs_full_model"),
         "cells": result["cells"],
         "steps": len(result["arrays"]["pressure"]),
         "newton_iterations": result["newton_iterations"],

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -33,7 +33,7 @@ from workbench.config import check_keys, check_range
 from workbench.hysteresis import DeviceCycle, Jump, jump_work
 from workbench.log import info
 from workbench.relaxation import RelaxationSettings, device_energy, relax
-from workbench.stepping import PathFollower, PathPoint, StepSettings
+from workbench.stepping import PathFollower, PathPoint, PathResult, StepSettings
 
 UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
 # A relaxation from a bifurcation that releases at most this fraction of the strain energy is
@@ -148,10 +148,14 @@ class DeviceCycleRunner:
         settings: Stepping and relaxation.
         dead_volume: Gas device: dead volume (mm^3).
         p_atm: Atmospheric pressure (MPa).
+        mirror: A half model's :class:`workbench.mirror.MirrorFollower`: the runner steps
+            the mirrored full model wherever the mirror symmetry is lost (None: the given
+            problem throughout).
     """
 
     def __init__(self, problem, term, probe, observe: Callable, records: list,
-                 settings: CycleSettings, dead_volume: float, p_atm: float):  # fmt: skip
+                 settings: CycleSettings, dead_volume: float, p_atm: float,
+                 mirror=None):  # fmt: skip
         self.problem = problem
         self.records = records
         self.comm = problem.comm
@@ -163,6 +167,10 @@ class DeviceCycleRunner:
         self.p_atm = p_atm
         self.x_rest = problem.get_state()
         self.rest_volume = problem.cavity_volume()
+        self.mirror = mirror
+        self.on_full = False  # stepping the mirror's full model
+        self._shift = {"volume": 0, "pressure": 0, "gas": 0}
+        self._budget = None  # (system, its fail-fast limit) while raised on a new branch
         # Counts at rest (stable under every device): subtracted to give unstable modes.
         self.offset = {d: self._count(d) for d in ("volume", "pressure", "gas")}
         self.events: list[dict] = []
@@ -178,7 +186,8 @@ class DeviceCycleRunner:
         return {"fold_guard": approach > 0.0, "fold_approach": approach}
 
     def _count(self, device: str) -> int:
-        return self.probe.negative_pivots(device=device, gas=(self.dead_volume, self.p_atm))
+        gas = (self.dead_volume, self.p_atm)
+        return self.probe.negative_pivots(device=device, gas=gas) + self._shift[device]
 
     def unstable_modes(self, device: str, negative_pivots: int) -> int:
         return negative_pivots - self.offset[device]
@@ -209,19 +218,86 @@ class DeviceCycleRunner:
             return None
         return mode.field * (amplitude / self.problem.max_displacement(mode.field))
 
+    # -- half and full model (the mirror follower) -------------------------------------------
+
+    def _use(self, model, x: np.ndarray, on_full: bool) -> None:
+        """Go on with another discretisation from its state ``x``, under the same device."""
+        control = replace(self.problem.control)
+        self.problem, self.term, self.probe = model.problem, model.term, model.probe
+        self.observe, self._shift, self.on_full = model.observe, model.shift, on_full
+        self.problem.control = control
+        self.problem.set_state(x)
+
+    def _hand_over(self, device: str, x_half: np.ndarray, c: float, index: int) -> None:
+        """From the half model's state ``x_half`` (record ``index``) on in the full model."""
+        mirror = self.mirror
+        full = mirror.full_model(self.offset)
+        self.problem.control.target = c
+        self._use(full, mirror.map.extend(x_half), on_full=True)
+        mirror.handovers.append({"to": "full", "device": device, "state": index})
+        record = self.records[index]
+        info(
+            self.comm,
+            f"  mirror symmetry lost: an antisymmetric mode is unstable past state {index + 1} "
+            f"(V - V0 = {record['cavity_volume'] - self.rest_volume:.4g} mm^3, p = "
+            f"{record['pressure'] / MBAR:.3f} mbar); on in the mirrored full model "
+            f"({full.problem.num_dofs()} dofs)",
+        )
+
+    def _hand_back_if_symmetric(self, device: str) -> bool:
+        """Back to the half model if the full model's (stable) state is mirror symmetric."""
+        if not self.on_full:
+            return False
+        x = self.problem.get_state()
+        symmetric, asym = self.mirror.symmetric(x)
+        if not symmetric:
+            return False
+        index = len(self.records) - 1
+        self._use(self.mirror.half, self.mirror.map.restrict(x), on_full=False)
+        self.mirror.handovers.append({"to": "half", "device": device, "state": index})
+        info(
+            self.comm,
+            f"  mirror symmetric again at state {index + 1} (antisymmetric part {asym:.2g} mm, "
+            f"V - V0 = {self.problem.cavity_volume() - self.rest_volume:.4g} mm^3): on in the "
+            "half model",
+        )
+        return True
+
+    def _raise_budget(self, system) -> None:
+        if self._budget is None and system.max_jacobians:
+            self._budget = (system, system.max_jacobians)
+            system.max_jacobians *= 2
+
+    def _restore_budget(self) -> None:
+        if self._budget is not None:
+            system, budget = self._budget
+            system.max_jacobians, self._budget = budget, None
+
     # -- one leg --------------------------------------------------------------------------
 
     def _leg(
-        self, device: str, end: float, phase: str, cycle: dict, stop_volume: float | None = None
+        self,
+        device: str,
+        end: float,
+        phase: str,
+        cycle: dict,
+        stop_volume: float | None = None,
+        max_step: float | None = None,
+        snaps: int = 0,
+        crossed: tuple | None = None,
     ) -> bool:
         """Step the device's control from the current state to ``end``, snapping as needed.
 
         With ``stop_volume`` the leg also ends (complete) at the first recorded state whose
-        volume reaches it (pressure and gas loading: the inflation's end volume).
+        volume reaches it (pressure and gas loading: the inflation's end volume). A leg
+        handed between the half and the full model goes on with its ``max_step`` and
+        ``snaps`` so far; ``crossed = (x, c, index)``: the current state is unstable, the
+        last stable one was ``x`` at ``c`` (record ``index``).
         """
         pb, s = self.problem, self.settings
         control = pb.control
-        max_step = abs(end - float(control.target)) / s.steps
+        if max_step is None:
+            max_step = abs(end - float(control.target)) / s.steps
         min_step = s.min_step * max_step
         follower = PathFollower(
             pb,
@@ -242,18 +318,27 @@ class DeviceCycleRunner:
         # A leg starts small (the predictor has no history yet, so the jump guard cannot
         # act): a full first step from rest converged onto another branch once.
         first_step = 0.1 * max_step
-        snaps = 0
         x_before = None  # the stable state before x_stable (the secant at a limit point)
         while True:
             x_stable = pb.get_state()
             c_stable = float(control.target)
             index_stable = positions[-1]
-            recorded = []
-            reached = [False]
+            if crossed is not None:
+                # Handed over just past a loss of stability (the current state, unstable):
+                # resolved as if this model's own step had crossed it.
+                (x_stable, c_stable, index_stable), crossed = crossed, None
+                path = PathResult(status="stopped_by_condition")
+                lost, reached = [False], [False]
+            else:
+                path, lost, reached = None, [False], [False]
+            recorded = []  # lost: the mirror symmetry (half model with a mirror follower)
 
-            def unstable(rec=recorded, reached=reached) -> bool:
+            def unstable(rec=recorded, reached=reached, lost=lost) -> bool:
                 nonlocal x_stable, c_stable, index_stable, x_before
                 index, count = self._last
+                if self.mirror is not None and not self.on_full and self.mirror.breaks_at(index):
+                    lost[0] = True
+                    return True
                 if self.unstable_modes(device, count) > 0:
                     return True
                 rec.append(index)
@@ -263,8 +348,16 @@ class DeviceCycleRunner:
                     reached[0] = True
                 return reached[0]
 
-            path = follower.follow([end], stop_when=unstable, first_step=first_step)
+            if path is None:
+                path = follower.follow([end], stop_when=unstable, first_step=first_step)
             positions.extend(recorded)
+            if lost[0]:
+                # The full model resolves what the half model cannot see: from the state that
+                # broke the symmetry (an equilibrium of both), unstable in the full model.
+                x_broken, c_broken = pb.get_state(), float(control.target)
+                self._hand_over(device, x_broken, c_broken, index_stable)
+                crossed = (self.mirror.map.extend(x_stable), c_stable, index_stable)
+                return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps, crossed)
             if path.status == "complete" or reached[0]:
                 return True
             if snaps >= s.max_snaps:
@@ -388,6 +481,7 @@ class DeviceCycleRunner:
                 "device": device,
                 "phase": phase,
                 "type": kind,
+                "model": "full" if self.on_full else "half",
                 # False: the stop was not at a predicted limit point (see PathResult)
                 "fold_predicted": path.fold_predicted if kind == "limit point" else None,
                 "control": c_snap,
@@ -442,7 +536,13 @@ class DeviceCycleRunner:
                     f"{result.steps} pseudo-time steps)",
                 )
                 first_step = 0.1 * max_step
+                # Next to the bifurcation the new branch is stiff for Newton (its critical
+                # mode's stiffness is ~0): measured on the mirrored full reference dome, its
+                # steps need 6-8 fresh Jacobians, so the fail-fast limit is doubled on it
+                # until the next snap.
+                self._raise_budget(pb.system)
                 continue
+            self._restore_budget()
             self.events.append(event)
             cycle["jumps"].append(
                 Jump(phase, c_snap, origin[0], origin[1], v_to, p_to, index_stable, index)
@@ -459,6 +559,17 @@ class DeviceCycleRunner:
                 f"{event['energy_released_mJ']:.3g} mJ released",
             )
             first_step = 0.1 * max_step  # the predictor starts afresh after a snap
+            if self.mirror is not None:
+                if self._hand_back_if_symmetric(device):
+                    return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps)
+                if not self.on_full and self.mirror.breaks_at(index):
+                    # landed on a state the full model finds unstable: its kick resolves it
+                    x_landed, c_landed = pb.get_state(), float(control.target)
+                    self._hand_over(device, x_landed, c_landed, index)
+                    crossed = (self.mirror.map.extend(x_landed), c_landed, index)
+                    return self._leg(
+                        device, end, phase, cycle, stop_volume, max_step, snaps, crossed
+                    )
 
     def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
         """The kick at a limit point: the shell moves on along the branch's tangent there.
@@ -488,6 +599,8 @@ class DeviceCycleRunner:
                 ``stop_volume`` the largest one.
             stop_volume: The inflation ends where the volume first reaches this (mm^3).
         """
+        if self.on_full:  # every cycle starts at rest in the half model
+            self._use(self.mirror.half, self.x_rest, on_full=False)
         pb = self.problem
         pb.set_state(self.x_rest)
         pb.control = make_control(device, 0.0, self.dead_volume, self.p_atm)
@@ -501,7 +614,9 @@ class DeviceCycleRunner:
         ok = self._leg(device, end, "loading", cycle, stop_volume)
         if ok:
             cycle["unloading_positions"].append(cycle["loading_positions"][-1])
+            self._hand_back_if_symmetric(device)
             ok = self._leg(device, rest, "unloading", cycle)
+        self._restore_budget()
         v = np.array([r["cavity_volume"] for r in self.records])
         p = np.array([r["pressure"] for r in self.records])
         pairs = {(j.path_position, j.landing_position) for j in cycle["jumps"]}
