@@ -526,7 +526,7 @@ def trace(
         if m.mirror_problem is not None:
             mirror_probe = AntisymmetricProbe(m.problem, m.mirror_problem)
             probes.append((mirror_probe, None))
-        shift = shift or {}
+        shift = {} if shift is None else shift
 
         def observe(problem, point) -> tuple[int, int]:
             tip, tilt = m.pillar()
@@ -700,11 +700,10 @@ def _full_model(comm, settings, half: ActuatorModel, offset: dict, models: list,
     full.enable_jacobian_reuse()
     models.append(full)
     mirror_map = MirrorMap(comm, half.problem, full.problem)
-    at_rest = InertiaProbe(full.problem)
-    gas = (settings.dead_volume, settings.p_atm)
-    shift = {d: offset[d] - at_rest.negative_pivots(device=d, gas=gas) for d in offset}
-    at_rest.destroy()
+    shift: dict = {}  # filled from its counts at rest (the full model is at rest now)
     observe, probe = recorder(full, shift, mirror_map)
+    gas = (settings.dead_volume, settings.p_atm)
+    shift.update({d: offset[d] - probe.negative_pivots(device=d, gas=gas) for d in offset})
     info(
         comm,
         f"  full model: {full.problem.num_dofs()} dofs, meshed and set up in "

@@ -228,12 +228,15 @@ class DeviceCycleRunner:
         self.problem.control = control
         self.problem.set_state(x)
 
-    def _hand_over(self, device: str, x_half: np.ndarray, c: float, index: int) -> None:
-        """From the half model's state ``x_half`` (record ``index``) on in the full model."""
+    def _hand_over(self, device: str, x_stable: np.ndarray, c_stable: float, index: int) -> tuple:
+        """On in the full model from the half model's current state, unstable there.
+
+        Returns ``crossed`` for :meth:`_leg`: the last stable state ``x_stable`` (at control
+        ``c_stable``, record ``index``) extended to the full model.
+        """
         mirror = self.mirror
         full = mirror.full_model(self.offset)
-        self.problem.control.target = c
-        self._use(full, mirror.map.extend(x_half), on_full=True)
+        self._use(full, mirror.map.extend(self.problem.get_state()), on_full=True)
         mirror.handovers.append({"to": "full", "device": device, "state": index})
         record = self.records[index]
         info(
@@ -243,6 +246,7 @@ class DeviceCycleRunner:
             f"{record['pressure'] / MBAR:.3f} mbar); on in the mirrored full model "
             f"({full.problem.num_dofs()} dofs)",
         )
+        return mirror.map.extend(x_stable), c_stable, index
 
     def _hand_back_if_symmetric(self, device: str) -> bool:
         """Back to the half model if the full model's (stable) state is mirror symmetric."""
@@ -323,15 +327,14 @@ class DeviceCycleRunner:
             x_stable = pb.get_state()
             c_stable = float(control.target)
             index_stable = positions[-1]
+            path = None
             if crossed is not None:
                 # Handed over just past a loss of stability (the current state, unstable):
                 # resolved as if this model's own step had crossed it.
                 (x_stable, c_stable, index_stable), crossed = crossed, None
                 path = PathResult(status="stopped_by_condition")
-                lost, reached = [False], [False]
-            else:
-                path, lost, reached = None, [False], [False]
-            recorded = []  # lost: the mirror symmetry (half model with a mirror follower)
+            recorded, reached = [], [False]
+            lost = [False]  # the mirror symmetry (half model with a mirror follower)
 
             def unstable(rec=recorded, reached=reached, lost=lost) -> bool:
                 nonlocal x_stable, c_stable, index_stable, x_before
@@ -354,9 +357,7 @@ class DeviceCycleRunner:
             if lost[0]:
                 # The full model resolves what the half model cannot see: from the state that
                 # broke the symmetry (an equilibrium of both), unstable in the full model.
-                x_broken, c_broken = pb.get_state(), float(control.target)
-                self._hand_over(device, x_broken, c_broken, index_stable)
-                crossed = (self.mirror.map.extend(x_stable), c_stable, index_stable)
+                crossed = self._hand_over(device, x_stable, c_stable, index_stable)
                 return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps, crossed)
             if path.status == "complete" or reached[0]:
                 return True
@@ -564,9 +565,7 @@ class DeviceCycleRunner:
                     return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps)
                 if not self.on_full and self.mirror.breaks_at(index):
                     # landed on a state the full model finds unstable: its kick resolves it
-                    x_landed, c_landed = pb.get_state(), float(control.target)
-                    self._hand_over(device, x_landed, c_landed, index)
-                    crossed = (self.mirror.map.extend(x_landed), c_landed, index)
+                    crossed = self._hand_over(device, pb.get_state(), float(control.target), index)
                     return self._leg(
                         device, end, phase, cycle, stop_volume, max_step, snaps, crossed
                     )

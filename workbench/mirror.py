@@ -82,7 +82,6 @@ class MirrorMap:
         self._sign = np.where((k_f == 1) & (x_f[:, 1] < -self._tol), -1.0, 1.0)
         # half <- full: each half dof reads the full dof at the same place
         self._from_full = self._match(x_f, k_f, x_h, k_h, "half", "full")
-        self._u_full = np.nonzero(k_f < 3)[0]  # displacement entries of the full state
 
     def _match(self, x_src, k_src, x_dst, k_dst, dst: str, src: str) -> np.ndarray:
         """Index into the gathered source entries for each owned destination entry."""
@@ -107,11 +106,9 @@ class MirrorMap:
 
     def _carry(self, x_src: np.ndarray, src, dst, index: np.ndarray, sign=1.0) -> np.ndarray:
         values = np.concatenate(self.comm.allgather(x_src[: src.system.n_owned]))
-        pressure = src.system.multiplier_from_array(x_src)
         out = np.empty(dst.system.n_owned + (1 if dst.system.owns_multiplier else 0))
         out[: dst.system.n_owned] = sign * values[index]
-        if dst.system.owns_multiplier:
-            out[dst.system.n_owned] = pressure
+        dst.system.set_multiplier_in_array(out, src.system.multiplier_from_array(x_src))
         return out
 
     def extend(self, x_half: np.ndarray) -> np.ndarray:
@@ -128,12 +125,7 @@ class MirrorMap:
         x - extend(restrict(x)) is 0 on y >= 0 and u(S X) - S u(X) on y < 0: twice the
         antisymmetric part there.
         """
-        diff = (
-            x_full[: self.full.system.n_owned]
-            - self.extend(self.restrict(x_full))[: self.full.system.n_owned]
-        )
-        local = float(np.max(np.abs(diff[self._u_full]))) if len(self._u_full) else 0.0
-        return 0.5 * self.comm.allreduce(local, MPI.MAX)
+        return 0.5 * self.full.max_displacement(x_full - self.extend(self.restrict(x_full)))
 
 
 @dataclass
@@ -161,10 +153,11 @@ class MirrorFollower:
 
     The device cycle steps the half model while no antisymmetric mode is unstable (the mirror
     probe's count at each recorded state, ``antisymmetric_negative_pivots``); at the first
-    state where one is, it goes back to the last symmetric stable state, extends it to the
-    full model and goes on there (the full model finds the bifurcation, its branch and the
-    snap). Once a snap lands on a mirror-symmetric state (or a leg starts on one) it goes back
-    to the half model. The full model is built on the first hand-over.
+    state where one is, that state and the last stable one are extended to the full model,
+    which resolves the crossing as its own step would (bisection, the kick along its critical
+    mode, branch switch or snap). Once a snap lands on a mirror-symmetric state (or the
+    unloading starts on one) it goes back to the half model. The full model is built on the
+    first hand-over.
 
     Args:
         half: The half model.
