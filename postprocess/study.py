@@ -2,7 +2,8 @@
 
 For a two-axis product study (e.g. eccentricity s x thickness t): one heat map per QoI with
 contour lines, failed points marked with a red cross, invalid ones (scene rejected, e.g. an
-offset too large for the thickness) with a grey dot, and the bistable region (pressure-control
+offset too large for the thickness) with a grey dot, points solved by their refined second
+attempt (``[study.refine]``) ringed, and the bistable region (pressure-control
 snap-back pressure below zero: the everted dome stays everted at zero pressure) outlined; then
 each QoI against the first axis, one line per value of the second. One-axis and zipped studies
 get the line plots only.
@@ -90,6 +91,11 @@ def heat_map(ds, var: str, path: Path) -> Path:
         if mask.any():
             kwargs = {"color": "0.6", "ms": 4} if state == "invalid" else {"ms": 9, "mew": 2}
             ax.plot(xx[mask], yy[mask], style, ls="none", label=state, **kwargs)
+    if "refined" in ds:  # solved by the second, refined attempt (study.refine)
+        mask = ds["refined"].transpose(yname, xname).values == 1
+        if mask.any():
+            ax.plot(xx[mask], yy[mask], "o", ls="none", mfc="none", mec="k", ms=11, mew=1.5,
+                    label="refined (2nd attempt)")  # fmt: skip
     ax.set_xlabel(_axis_label(ds, xname))
     ax.set_ylabel(_axis_label(ds, yname))
     ax.set_title(_label(var))

@@ -143,6 +143,34 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
     failed = next(s for s in statuses(out) if s["status"] == "failed")
     assert failed["last_good_state"] == {"step": 0, "volume_change_mm3": 0.0, "pressure_mbar": 0.0}
 
+    # The same study with [study.refine]: the failed point (and only it) gets its second
+    # attempt, with 15 Newton iterations: then its scene is the other point's, and so are its
+    # results (to round-off); its first attempt is kept in base/, the ok point is not rerun.
+    refine = '[study.refine]\nwhen = ["first volume step failed"]\n'
+    refine += 'set = {"solver.petsc.snes_max_it" = 15}\n\n[axes]'
+    study_file.write_text(study_file.read_text().replace("[axes]", refine))
+    ok_before = next(s for s in statuses(out) if s["status"] == "ok")
+    study = load_study(study_file)
+    counts = run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)
+    assert counts == {"ok": 2, "failed": 0, "invalid": 0, "pending": 0}
+    ds = open_study(out)
+    assert list(ds["refined"].values[:, 0]) == [1, 0]
+    for var in RESULT_VARS:
+        a, b = ds[var].values[:, 0]
+        assert abs(a - b) <= 1e-9 * abs(b), var
+    ok_after = [s for s in statuses(out) if s["point_id"] == ok_before["point_id"]][0]
+    assert ok_after["run"] == ok_before["run"]  # not rerun
+    refined = next(s for s in statuses(out) if "refined" in s)
+    assert refined["refined"]["set"] == {"solver.petsc.snes_max_it": 15}
+    assert "first volume step failed" in refined["refined"]["first_reason"]
+    folder = out / "points" / refined["point_id"]
+    assert json.loads((folder / "base" / "status.json").read_text())["status"] == "failed"
+    assert (folder / "base" / "workbench.log").exists()
+    # Nothing left to do: the refined attempt counts as done (no point runs again).
+    runs = sorted(s["run"] for s in statuses(out))
+    assert run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir) == counts
+    assert sorted(s["run"] for s in statuses(out)) == runs
+
 
 @pytest.mark.mpi
 def test_two_rank_sweeps_agree_with_one_rank(tmp_path, jit_dir):

@@ -45,7 +45,10 @@ from workbench.config import (
     load_toml,
 )
 
-STUDY_KEYS = ["title", "scene", "combine", "ranks_per_point", "qois", "set", "derived"]
+STUDY_KEYS = [
+    "title", "scene", "combine", "ranks_per_point", "qois", "set", "derived", "refine",
+]  # fmt: skip
+REFINE_KEYS = ["when", "set"]
 RANGE_KEYS = {"start", "stop", "num", "step"}
 
 # QoIs collected besides the primary device's (workbench.actuator.QOI_KEYS): the pressure-
@@ -219,6 +222,7 @@ class StudyPoint:
         point_id: Hash of the resolved scene (its folder name).
         invalid: Validation message, or None if the scene is valid.
         estimated_cost_s: Rough wall time on one rank (s).
+        refined_scene: The scene of the point's second attempt (``[study.refine]``), or None.
     """
 
     index: int
@@ -227,6 +231,7 @@ class StudyPoint:
     point_id: str
     invalid: str | None = None
     estimated_cost_s: float = float("nan")
+    refined_scene: dict | None = None
 
 
 @dataclass
@@ -243,6 +248,8 @@ class Study:
         ranks_per_point: MPI ranks that solve one point together.
         qois: QoIs to collect (``"key"`` for the primary device, ``"device:key"`` otherwise).
         derived: ``{dotted key: expression}``.
+        refine: ``{dotted key: value}`` of a failed point's second attempt (empty: none).
+        refine_when: The second attempt is made when the failure reason contains one of these.
         definition: The raw study table (stored in ``study.nc``).
     """
 
@@ -255,7 +262,13 @@ class Study:
     ranks_per_point: int = 1
     qois: list[str] = field(default_factory=default_qois)
     derived: dict[str, str] = field(default_factory=dict)
+    refine: dict[str, Any] = field(default_factory=dict)
+    refine_when: list[str] = field(default_factory=list)
     definition: dict = field(default_factory=dict)
+
+    def refines(self, reason: str) -> bool:
+        """Whether a point that failed for ``reason`` gets its refined second attempt."""
+        return bool(self.refine) and any(pattern in reason for pattern in self.refine_when)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -279,11 +292,17 @@ class Study:
             scene = apply_overrides(self.base_scene, values)
             for name, text in self.derived.items():
                 scene = apply_overrides(scene, {name: evaluate_expression(text, scene, name)})
-            invalid = None
+            invalid, refined = None, None
             try:
                 validate_scene(scene)
             except SettingsError as exc:
                 invalid = str(exc)
+            if self.refine and invalid is None:
+                refined = apply_overrides(scene, self.refine)
+                try:
+                    validate_scene(refined)
+                except SettingsError as exc:
+                    raise SettingsError(f"study.refine at {values}: {exc}") from exc
             kind = scene.get("scene", {}).get("kind")
             if kind not in SCENE_RUNNERS:
                 invalid = f"scene.kind = {kind!r} is not one of {sorted(SCENE_RUNNERS)}"
@@ -295,6 +314,7 @@ class Study:
                     point_id=scene_hash(scene),
                     invalid=invalid,
                     estimated_cost_s=estimate_cost(scene),
+                    refined_scene=refined,
                 )
             )
         return points
@@ -391,6 +411,7 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         if not isinstance(text, str):
             raise SettingsError(f"study.derived.{key} must be an expression string")
         evaluate_expression(text, base, key)
+    refine, refine_when = _refine_table(table.get("refine", {}), base)
     qois = table.get("qois", default_qois())
     from workbench.actuator import QOI_KEYS
 
@@ -411,5 +432,33 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         ranks_per_point=ranks,
         qois=list(qois),
         derived=derived,
+        refine=refine,
+        refine_when=refine_when,
         definition=raw,
     )
+
+
+def _refine_table(table: dict, base: dict) -> tuple[dict[str, Any], list[str]]:
+    """``[study.refine]``: the settings of a failed point's second attempt, and when to make it.
+
+    ``set`` is a table of scene settings (keys the scene has), ``when`` a list of texts, one of
+    which the failure reason must contain (default ``[""]``: every failure).
+    """
+    if not table:
+        return {}, []
+    check_keys("study.refine", table, REFINE_KEYS)
+    settings = flatten(table.get("set", {}))
+    if not settings:
+        raise SettingsError("study.refine.set is empty: give the settings of the second attempt")
+    for key in settings:
+        try:
+            get_setting(base, key)
+        except SettingsError as exc:
+            raise SettingsError(f"study.refine.set: {exc}") from exc
+    when = table.get("when", [""])
+    if not isinstance(when, list) or not all(isinstance(w, str) for w in when) or not when:
+        raise SettingsError(
+            f"study.refine.when = {when!r} must be a non-empty list of texts (parts of a "
+            "failure reason, e.g. 'did not land')"
+        )
+    return settings, list(when)

@@ -158,27 +158,94 @@ class _PointLog:
         return False
 
 
-def run_point(point: StudyPoint, out: Path, comm: MPI.Comm, run_id: str) -> dict:
+def run_point(
+    point: StudyPoint, out: Path, comm: MPI.Comm, run_id: str, study: Study | None = None,
+    from_scratch: bool = False,
+) -> dict:  # fmt: skip
     """Solve one point on ``comm`` (all its ranks); rank 0 writes ``status.json`` last.
 
     A point that does not converge, fails to mesh or raises is recorded as ``failed`` with the
-    reason and the last good state; nothing propagates to the sweep.
+    reason and the last good state; nothing propagates to the sweep. If the study refines
+    such a failure (``[study.refine]``), the point is solved once more with the refined scene:
+    the first attempt's files move to ``base/``, its status stays in ``status.json`` (marked
+    ``refining``) until the second attempt's replaces it, so a sweep killed meanwhile resumes
+    with the second attempt. ``from_scratch``: rerun the first attempt even if one is on disk.
     """
+    folder = point_folder(out, point)
+    base = None
+    if comm.rank == 0:
+        base = None if from_scratch else _failed_first_attempt(folder, point, study)
+        if base is None:
+            if folder.exists():  # leftovers of a run killed in flight
+                shutil.rmtree(folder)
+            folder.mkdir(parents=True)
+            _atomic_json(folder / "scene.json", point.scene)
+    base = comm.bcast(base, root=0)
+    if base is None:
+        status = _attempt(point, point.scene, folder, comm, run_id)
+        if not (status["status"] == "failed" and _refines(study, point, status["reason"])):
+            if comm.rank == 0:
+                _atomic_json(folder / "status.json", status)
+            return status
+        base = {**status, "refining": True}
+    if comm.rank == 0:
+        _atomic_json(folder / "status.json", base)  # kept if the second attempt is killed
+        _keep_first_attempt(folder)
+        _atomic_json(folder / "scene_refined.json", point.refined_scene)
+    comm.barrier()
+    status = _attempt(point, point.refined_scene, folder, comm, run_id)
+    status["refined"] = {
+        "set": study.refine,
+        "first_reason": base["reason"],
+        "first_wall_time_s": base["wall_time_s"],
+        "first_run": base.get("run"),
+    }
+    status["wall_time_s"] += base["wall_time_s"]
+    if comm.rank == 0:
+        _atomic_json(folder / "status.json", status)
+    return status
+
+
+def _refines(study: Study | None, point: StudyPoint, reason: str) -> bool:
+    return study is not None and point.refined_scene is not None and study.refines(reason)
+
+
+def _failed_first_attempt(folder: Path, point: StudyPoint, study: Study | None) -> dict | None:
+    """The status of a point's failed first attempt still to be refined, if one is on disk."""
+    kept = folder / "base" / "status.json"
+    status = json.loads(kept.read_text()) if kept.exists() else read_status(folder)
+    if status is None or status["status"] != "failed" or "refined" in status:
+        return None
+    return status if _refines(study, point, status["reason"]) else None
+
+
+def _keep_first_attempt(folder: Path) -> None:
+    """Move the first attempt's files to ``base/`` (once: a copy there is complete)."""
+    if not (folder / "base").exists():
+        tmp = folder / "base.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        for f in folder.iterdir():
+            if f.is_file() and f.name != "scene.json":
+                shutil.copy2(f, tmp / f.name)
+        tmp.replace(folder / "base")
+    for f in folder.iterdir():
+        if f.is_file() and f.name not in ("scene.json", "status.json"):
+            f.unlink()
+        elif f.is_dir() and f.name != "base":
+            shutil.rmtree(f)
+
+
+def _attempt(point: StudyPoint, scene: dict, folder: Path, comm: MPI.Comm, run_id: str) -> dict:
+    """Run ``scene`` in ``folder``; the status (on all ranks; not written)."""
     from workbench.commands.run import run_loaded_scene
 
-    folder = point_folder(out, point)
-    if comm.rank == 0:
-        if folder.exists():  # leftovers of a run killed in flight
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        _atomic_json(folder / "scene.json", point.scene)
-    comm.barrier()
     started = time.time()
     t0 = time.perf_counter()
     reason, code = "", 1
     with _PointLog(comm, folder):
         try:
-            code = run_loaded_scene(point.scene, folder, comm, progress=False)
+            code = run_loaded_scene(scene, folder, comm, progress=False)
         except Exception as exc:  # recorded, never fatal for the sweep
             reason = f"{type(exc).__name__}: {exc}"
             if comm.rank == 0:
@@ -206,7 +273,6 @@ def run_point(point: StudyPoint, out: Path, comm: MPI.Comm, run_id: str) -> dict
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "last_good_state": None if ok else _last_good_state(folder),
         }
-        _atomic_json(folder / "status.json", status)
     return comm.bcast(status, root=0)
 
 
@@ -252,7 +318,7 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
     floats = {v: np.full(n, np.nan) for v in qoi_vars.values()}
     floats.update({f"{v}_error_estimate": np.full(n, np.nan) for v in qoi_vars.values()})
     floats.update({k: np.full(n, np.nan) for k in POINT_TIMES})
-    ints = {k: np.full(n, -1, dtype=np.int64) for k in (*POINT_COUNTS, "ranks")}
+    ints = {k: np.full(n, -1, dtype=np.int64) for k in (*POINT_COUNTS, "ranks", "refined")}
     text = {k: np.full(n, "", dtype=object) for k in ("status", "reason", "point_id")}
     counts = {"ok": 0, "failed": 0, "invalid": 0, "pending": 0}
     for i, p in enumerate(points):
@@ -267,6 +333,7 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
         text["reason"][i] = status.get("reason", "")
         counts[status["status"]] += 1
         ints["ranks"][i] = status.get("ranks", 0)
+        ints["refined"][i] = int("refined" in status)
         floats["wall_time_s"][i] = status.get("wall_time_s", np.nan)
         summary_path = folder / "summary.json"
         if not summary_path.exists():
@@ -307,6 +374,11 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
     for k in POINT_TIMES:
         ds[k].attrs["units"] = "s"
     ds["status"].attrs["meaning"] = "ok / failed (reason) / invalid (scene rejected) / pending"
+    ds["refined"].attrs["meaning"] = (
+        "1: solved by its second attempt with the study's refine settings (after the reason "
+        "in its status.json 'refined'), 0: by the first, -1: pending"
+    )
+    ds.attrs["refine"] = json.dumps(study.refine)
     ds.attrs.update(
         title=study.title,
         study_file=str(study.path),
@@ -357,7 +429,7 @@ class _Monitor(threading.Thread):
             if pid in self.seen:
                 continue
             status = read_status(point_folder(self.out, p))
-            if status is None or status.get("run") != self.run_id:
+            if status is None or status.get("run") != self.run_id or status.get("refining"):
                 continue
             self.seen.add(pid)
             new = True
@@ -431,8 +503,17 @@ def plan(study: Study, out: Path, retry_failed: bool = False):
         if p.invalid:
             continue
         status = read_status(point_folder(out, p))
-        if status is None or (retry_failed and status["status"] == "failed"):
+        if status is None or status.get("refining"):
             todo.append(p)
+        elif status["status"] == "failed":
+            refined = status.get("refined")
+            if retry_failed or (
+                _refines(study, p, status["reason"] if refined is None else refined["first_reason"])
+                and (refined is None or refined["set"] != study.refine)
+            ):
+                if not retry_failed:  # only the refined attempt is still to run
+                    p.estimated_cost_s = coefficient * cost_model(p.refined_scene)
+                todo.append(p)
     todo.sort(key=lambda p: (-p.estimated_cost_s, p.index))
     return points, todo, coefficient
 
@@ -449,7 +530,8 @@ def dry_run(study: Study, out: Path, ranks_per_point: int, n_ranks: int) -> str:
         if p.invalid:
             state = "invalid"
         elif p.point_id in todo_ids:
-            state = "to run"
+            status = read_status(point_folder(out, p))
+            state = "to run" if status is None or status["status"] == "ok" else "to refine"
         else:
             state = read_status(point_folder(out, p))["status"]
         lines.append(
@@ -529,7 +611,7 @@ def run_sweep(
             for point in todo:
                 claimed = _claim(out, run_id, point) if group.rank == 0 else None
                 if group.bcast(claimed, root=0):
-                    run_point(point, out, group, run_id)
+                    run_point(point, out, group, run_id, study, from_scratch=retry_failed)
     finally:
         group.Free()
     comm.barrier()
