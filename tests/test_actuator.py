@@ -308,6 +308,23 @@ def test_mirror_map_carries_states_between_the_half_and_the_full_model():
     bump = np.zeros_like(x_full)
     bump[:n][(coords[:, 1] < -1e-6) & (kind < 3)] = 1e-3  # displacement entries on y < 0
     assert mirror_map.asymmetry(x_full + bump) == pytest.approx(0.5e-3, rel=1e-12)
+    # The stuck relaxation's diagnosis (workbench.relaxation): a 1e-2 mm move of the
+    # displacement entries within 0.3 mm of the dome's outermost node is found there, with
+    # the number of entries that moved.
+    from workbench.relaxation import _localisation
+
+    comm = MPI.COMM_WORLD
+    disp = kind < 3
+    local = coords[np.argmax(np.where(disp, coords[:, 0], -np.inf))] if n else None
+    where = max((c for c in comm.allgather(local) if c is not None), key=lambda c: c[0])
+    near = disp & (np.linalg.norm(coords - where, axis=1) < 0.3)
+    move = np.zeros_like(x_full)
+    move[:n][near] = 1e-2
+    text = _localisation(pb_full, x_full, x_full + move)
+    found = np.array([float(v) for v in text.split(" at (")[1].split(")")[0].split(",")])
+    assert np.linalg.norm(found - where) < 0.3 + 0.01  # coordinates printed to 0.01 mm
+    assert "move 0.01 mm at" in text
+    assert f" {comm.allreduce(int(near.sum()))} of {comm.allreduce(int(disp.sum()))} " in text
 
 
 def test_mirror_follower_hands_the_cycle_to_the_full_model_and_back(monkeypatch):

@@ -37,6 +37,7 @@ def test_reference_scene_resolves():
         ("snap.momentum=1.0", "snap.momentum"),
         ("snap.speed=1.0", "snap.speed"),
         ("snap.min_shift=-1.0", "snap.min_shift"),
+        ("snap.initial_shift=1000.0", "snap.initial_shift"),
         ("snap.metric='l2'", "snap.metric"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),

@@ -42,6 +42,10 @@ from workbench.config import check_choice, check_keys, check_range
 from workbench.log import info
 
 METRICS = ("stiffness", "elastic", "mass")
+# A flow whose sigma exceeds this is stuck: every successful relaxation of the reference map
+# stayed below sigma = 0.33 (from 0.01), while the flows that never landed (a mesh-scale
+# localisation on a too coarse mesh) pushed sigma to 1e10 in ~100 steps of ~1e-4 mm each.
+STUCK_SHIFT = 100.0
 
 
 @dataclass
@@ -83,9 +87,16 @@ class RelaxationSettings:
         return cls(
             max_move=check_range(f"{name}.max_move", d.get("max_move", 0.25), 0, 10, low_open=True),
             initial_shift=check_range(
-                f"{name}.initial_shift", d.get("initial_shift", 1e-2), 0, 1e6, low_open=True
+                f"{name}.initial_shift",
+                d.get("initial_shift", 1e-2),
+                0,
+                STUCK_SHIFT,
+                low_open=True,
+                high_open=True,
             ),
-            min_shift=check_range(f"{name}.min_shift", d.get("min_shift", 0.0), 0, 1e6),
+            min_shift=check_range(
+                f"{name}.min_shift", d.get("min_shift", 0.0), 0, STUCK_SHIFT, high_open=True
+            ),
             max_steps=int(check_range(f"{name}.max_steps", d.get("max_steps", 200), 1, 100000)),
             landing_move=check_range(
                 f"{name}.landing_move", d.get("landing_move", 0.05), 0, 1, low_open=True
@@ -216,6 +227,30 @@ def _newton_story(result) -> str:
     )
 
 
+def _localisation(problem, x_start: np.ndarray, x: np.ndarray) -> str:
+    """Where the flow moved the shell most from its start, and how concentrated (collective).
+
+    A flow stuck in a mesh-scale instability moves a few elements only: the share of the
+    displacement dofs that moved by more than half the largest move says so.
+    """
+    from workbench.mirror import owned_dof_coordinates
+
+    coords, kind = owned_dof_coordinates(problem)
+    n = problem.system.n_owned
+    change = np.abs(x[:n] - x_start[:n]) * (kind < 3)
+    local = (float(change.max()), coords[int(np.argmax(change))]) if n else (0.0, None)
+    largest, where = max(problem.comm.allgather(local), key=lambda item: item[0])
+    moved = problem.comm.allreduce(int(np.sum(change > 0.5 * largest)))
+    total = problem.comm.allreduce(int(np.sum(kind < 3)))
+    if where is None or largest == 0.0:
+        return "the flow did not move the shell"
+    return (
+        f"the flow's largest move {largest:.3g} mm at ({where[0]:.2f}, {where[1]:.2f}, "
+        f"{where[2]:.2f}) mm, {moved} of {total} displacement dofs moved more than half of it "
+        "(a few: a mesh-scale instability, which a finer mesh may pass)"
+    )
+
+
 def relax(
     problem,
     term: RelaxationTerm,
@@ -317,8 +352,11 @@ def relax(
             floor = max(floor, 2.0 * sigma)
             sigma *= 3.0
             velocity = None  # start the motion afresh
-            if sigma > 1e12 * settings.initial_shift:
-                message = f"the pseudo-time step failed up to sigma = {sigma:.3g}"
+            if sigma > STUCK_SHIFT:
+                message = (
+                    f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); "
+                    + _localisation(problem, x_start, x_k)
+                )
                 break
             continue
         move = problem.max_displacement_change(problem.get_state(), x_k)
