@@ -170,6 +170,17 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
     runs = sorted(s["run"] for s in statuses(out))
     assert run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir) == counts
     assert sorted(s["run"] for s in statuses(out)) == runs
+    # A sweep killed during the second attempt (the first attempt's status still in place,
+    # marked refining; the second's files half written) resumes with the second attempt only.
+    w_in = ds["W_in_mJ"].values[0, 0]
+    (folder / "status.json").write_text((folder / "base" / "status.json").read_text())
+    (folder / "summary.json").unlink()
+    first_log = (folder / "base" / "workbench.log").read_text()
+    run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)
+    resumed = json.loads((folder / "status.json").read_text())
+    assert resumed["status"] == "ok" and resumed["run"] not in runs
+    assert (folder / "base" / "workbench.log").read_text() == first_log
+    assert abs(open_study(out)["W_in_mJ"].values[0, 0] - w_in) <= 1e-10 * abs(w_in)
 
 
 @pytest.mark.mpi
