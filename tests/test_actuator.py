@@ -323,7 +323,7 @@ def test_mirror_map_carries_states_between_the_half_and_the_full_model():
     text = _localisation(pb_full, x_full, x_full + move)
     found = np.array([float(v) for v in text.split(" at (")[1].split(")")[0].split(",")])
     assert np.linalg.norm(found - where) < 0.3 + 0.01  # coordinates printed to 0.01 mm
-    assert "move 0.01 mm at" in text
+    assert "move 0.01 mm at" in text and "(localised:" in text
     assert f" {comm.allreduce(int(near.sum()))} of {comm.allreduce(int(disp.sum()))} " in text
 
 

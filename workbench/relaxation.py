@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
@@ -46,6 +47,7 @@ METRICS = ("stiffness", "elastic", "mass")
 # stayed below sigma = 0.33 (from 0.01), while the flows that never landed (a mesh-scale
 # localisation on a too coarse mesh) pushed sigma to 1e10 in ~100 steps of ~1e-4 mm each.
 STUCK_SHIFT = 100.0
+RECENT_STEPS = 10  # a stuck flow's motion is measured over this many accepted steps
 
 
 @dataclass
@@ -228,7 +230,7 @@ def _newton_story(result) -> str:
 
 
 def _localisation(problem, x_start: np.ndarray, x: np.ndarray) -> str:
-    """Where the flow moved the shell most from its start, and how concentrated (collective).
+    """Where the flow moved the shell most from ``x_start`` to ``x``, how concentrated (collective).
 
     A flow stuck in a mesh-scale instability moves a few elements only: the share of the
     displacement dofs that moved by more than half the largest move says so.
@@ -244,10 +246,14 @@ def _localisation(problem, x_start: np.ndarray, x: np.ndarray) -> str:
     total = problem.comm.allreduce(int(np.sum(kind < 3)))
     if where is None or largest == 0.0:
         return "the flow did not move the shell"
+    kind = (
+        "localised: a mesh-scale instability, which a finer mesh may pass"
+        if moved < 0.01 * total
+        else "a broad motion that does not settle"
+    )
     return (
-        f"the flow's largest move {largest:.3g} mm at ({where[0]:.2f}, {where[1]:.2f}, "
-        f"{where[2]:.2f}) mm, {moved} of {total} displacement dofs moved more than half of it "
-        "(a few: a mesh-scale instability, which a finer mesh may pass)"
+        f"largest move {largest:.3g} mm at ({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) mm, "
+        f"{moved} of {total} displacement dofs moved more than half of it ({kind})"
     )
 
 
@@ -315,6 +321,7 @@ def relax(
         snes.setTolerances(rtol=max(rtol, settings.step_rtol) if loose else rtol, atol=atol)
 
     n_local = len(problem.state.x.array)
+    recent = deque([x.copy()], maxlen=RECENT_STEPS)  # the last accepted states (diagnosis)
     for steps in range(1, settings.max_steps + 1):
         x_k = problem.get_state()
         local_k = problem.state.x.array.copy()
@@ -354,8 +361,9 @@ def relax(
             velocity = None  # start the motion afresh
             if sigma > STUCK_SHIFT:
                 message = (
-                    f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); "
-                    + _localisation(problem, x_start, x_k)
+                    f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); over its "
+                    f"last {len(recent) - 1} accepted steps the flow's "
+                    + _localisation(problem, recent[0], x_k)
                 )
                 break
             continue
@@ -373,6 +381,7 @@ def relax(
         )
         pi_k = pi_new
         velocity = problem.state.x.array[:n_local] - local_k
+        recent.append(problem.get_state())
         stop = abort() if abort is not None else None
         if stop:
             message = stop
