@@ -8,7 +8,8 @@ Environment: ``WB_SWEEP_STUDY`` (a study file instead of the reference one, e.g.
 ``studies/eccentricity_thickness_coarse.toml``), ``WB_SWEEP_RANKS`` (default 2),
 ``WB_SWEEP_SET`` (extra ``--set`` overrides, separated by spaces, e.g. ``mesh.size=0.5``),
 ``WB_SWEEP_TIMEOUT`` (seconds: stop the sweep then, SIGTERM; the table shows what finished and a
-later call resumes).
+later call resumes), ``WB_SWEEP_GATHER=1`` (run nothing: rewrite ``study.nc`` from the points'
+folders and tabulate them, e.g. after a study that shares the folder ran some of its points).
 """
 
 from __future__ import annotations
@@ -42,7 +43,14 @@ def main() -> dict:
     for item in extra:
         cmd += ["--set", item]
     t0 = time.perf_counter()
-    subprocess.run(cmd, cwd=ROOT, check=False)
+    if os.environ.get("WB_SWEEP_GATHER"):
+        from workbench.study import load_study
+        from workbench.sweep import write_study
+
+        loaded = load_study(study)
+        write_study(loaded, loaded.points(), out)
+    else:
+        subprocess.run(cmd, cwd=ROOT, check=False)
     wall = time.perf_counter() - t0
     with xr.open_dataset(out / "study.nc", engine="h5netcdf") as ds:
         ds = ds.load()

@@ -29,6 +29,7 @@ points do teach is the cost: the ETA and the dry run use a cost coefficient fitt
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -42,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from geometry import mesh_cache
 from workbench import __version__
@@ -612,7 +614,15 @@ def run_sweep(
                 claimed = _claim(out, run_id, point) if group.rank == 0 else None
                 if group.bcast(claimed, root=0):
                     run_point(point, out, group, run_id, study, from_scratch=retry_failed)
+                    gc.collect()  # the point's PETSc objects, destroyed on the whole group
+                    PETSc.garbage_cleanup(group)
     finally:
+        # PETSc keeps the objects Python destroyed in a bin on each communicator, emptied
+        # collectively: empty the group's before freeing it (a 2-rank sweep of 7 points hung
+        # at exit, one rank in PETSc's exit-time cleanup duplicating COMM_WORLD, the other in
+        # MPI_Finalize).
+        gc.collect()
+        PETSc.garbage_cleanup(group)
         group.Free()
     comm.barrier()
     if monitor is not None:
