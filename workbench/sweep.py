@@ -377,8 +377,9 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
         ds[k].attrs["units"] = "s"
     ds["status"].attrs["meaning"] = "ok / failed (reason) / invalid (scene rejected) / pending"
     ds["refined"].attrs["meaning"] = (
-        "1: solved by its second attempt with the study's refine settings (after the reason "
-        "in its status.json 'refined'), 0: by the first, -1: pending"
+        "1: the result (ok or failed) is the second attempt's, with the study's refine "
+        "settings (the first attempt's reason: status.json 'refined'), 0: the first's, "
+        "-1: pending"
     )
     ds.attrs["refine"] = json.dumps(study.refine)
     ds.attrs.update(
