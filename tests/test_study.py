@@ -82,6 +82,21 @@ def test_points_outside_the_geometry_range_are_kept_as_invalid_with_the_reason(t
         ),
         ('qois = ["speed"]\n[axes]\n"geometry.s" = [0.0]\n', "'speed' is not a QoI"),
         ('[study.set]\n"mesh.sise" = 0.4\n[axes]\n"geometry.s" = [0.0]\n', "study.set"),
+        (
+            '[study.refine]\nset = {"mesh.sise" = 0.35}\n[axes]\n"geometry.s" = [0.0]\n',
+            "study.refine.set: unknown setting 'mesh.sise'",
+        ),
+        ('[study.refine]\nwhen = ["x"]\n[axes]\n"geometry.s" = [0.0]\n', "refine.set is empty"),
+        (
+            '[study.refine]\nwhen = "did not land"\nset = {"mesh.size" = 0.35}\n'
+            '[axes]\n"geometry.s" = [0.0]\n',
+            "study.refine.when = 'did not land' must be a non-empty list",
+        ),
+        (
+            '[study.refine]\nif = ["x"]\nset = {"mesh.size" = 0.35}\n'
+            '[axes]\n"geometry.s" = [0.0]\n',
+            "unknown key(s) ['if'] in [study.refine]",
+        ),
     ],
 )
 def test_bad_study_files_are_rejected_naming_the_problem(tmp_path, body, message):
@@ -98,3 +113,22 @@ def test_axis_values_and_expressions():
     assert evaluate_expression("-geometry.t ** 2 / 3", scene, "k") == pytest.approx(-0.03)
     with pytest.raises(SettingsError, match="geometry.q"):
         evaluate_expression("geometry.q", scene, "k")
+
+
+def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
+    # [study.refine] does not change a point's scene or id (its folder); the refined scene is
+    # the point's with the refine settings; a refined scene that fails validation is an error
+    # naming the point, before anything runs.
+    body = '[axes]\n"geometry.s" = [0.0, 1.0]\n'
+    plain = load_study(write_study(tmp_path, body)).points()
+    refine = '[study.refine]\nwhen = ["did not land"]\nset = {"mesh.size" = 0.35}\n'
+    study = load_study(write_study(tmp_path, refine + body))
+    points = study.points()
+    assert [p.point_id for p in points] == [p.point_id for p in plain]
+    assert all(p.refined_scene["mesh"]["size"] == 0.35 for p in points)
+    assert points[0].scene["mesh"] == plain[0].scene["mesh"]
+    assert study.refines("volume loading: the snap did not land (...)")
+    assert not study.refines("volume unloading: more than 6 snaps")
+    bad = load_study(write_study(tmp_path, refine.replace("0.35", "-1.0") + body))
+    with pytest.raises(SettingsError, match=r"study\.refine at \{'geometry\.s': 0\.0\}"):
+        bad.points()
