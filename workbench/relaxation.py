@@ -246,14 +246,14 @@ def _localisation(problem, x_start: np.ndarray, x: np.ndarray) -> str:
     total = problem.comm.allreduce(int(np.sum(kind < 3)))
     if where is None or largest == 0.0:
         return "the flow did not move the shell"
-    kind = (
+    verdict = (
         "localised: a mesh-scale instability, which a finer mesh may pass"
         if moved < 0.01 * total
         else "a broad motion that does not settle"
     )
     return (
         f"largest move {largest:.3g} mm at ({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) mm, "
-        f"{moved} of {total} displacement dofs moved more than half of it ({kind})"
+        f"{moved} of {total} displacement dofs moved more than half of it ({verdict})"
     )
 
 
