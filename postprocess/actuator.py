@@ -116,15 +116,31 @@ def plot_actuator(out: str | Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=130)
     plt.close(fig)
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.4, 5.6), sharex=True)
+    compression = summary.get("compression")  # results written before it have none
+    fig, axes = plt.subplots(
+        3 if compression else 2, 1, figsize=(6.4, 7.6 if compression else 5.6), sharex=True
+    )
+    a1, a2 = axes[:2]
     a1.plot(dv, ds["tilt_deg"].values, "-o", ms=2)
     a1.axhline(0, color="k", lw=0.5)
     a1.set_ylabel("tilt (deg)")
     a2.plot(dv, ds["flank_strain_shallow"].values, "-", label="shallow flank (x < s/2)")
     a2.plot(dv, ds["flank_strain_steep"].values, "-", label="steep flank (x > s/2)")
     a2.set_ylabel("mean equivalent strain")
-    a2.set_xlabel("V - V0 (mm^3)")
     a2.legend(fontsize=7)
+    if compression:
+        a3 = axes[2]
+        a3.plot(dv, ds["min_principal_stretch"].values, "-o", ms=2, label="shell, smallest")
+        a3.axhline(
+            compression["crease_stretch"],
+            color="r",
+            lw=0.8,
+            ls="--",
+            label="crease threshold (plane strain)",
+        )
+        a3.set_ylabel("min. principal stretch")
+        a3.legend(fontsize=7)
+    axes[-1].set_xlabel("V - V0 (mm^3)")
     fig.tight_layout()
     paths.append(out / "tilt.png")
     fig.savefig(paths[-1], dpi=130)

@@ -4,7 +4,9 @@ For a two-axis product study (e.g. eccentricity s x thickness t): one heat map p
 contour lines, failed points marked with a red cross, invalid ones (scene rejected, e.g. an
 offset too large for the thickness) with a grey dot, points solved by their refined second
 attempt (``[study.refine]``) ringed, and the bistable region (pressure-control
-snap-back pressure below zero: the everted dome stays everted at zero pressure) outlined; then
+snap-back pressure below zero: the everted dome stays everted at zero pressure) outlined; the
+compression indicator (the shell's smallest principal stretch, where recorded) with the crease
+threshold outlined; then
 each QoI against the first axis, one line per value of the second. One-axis and zipped studies
 get the line plots only.
 """
@@ -33,6 +35,7 @@ LABELS = {
     "tip_extent_y_mm": "tip extent z (mm)",
     "W_in_mJ": "W_in (mJ)",
     "W_out_mJ": "W_out (mJ)",
+    "min_principal_stretch": "smallest principal stretch of the shell",
 }
 
 
@@ -57,6 +60,16 @@ def _bistable_field(ds):
 
 def _axis_label(ds, name: str) -> str:
     return f"{ds[name].attrs.get('setting', name)} (mm)"
+
+
+def _crease_outline(ds, ax, x, y, xname, yname) -> None:
+    """The crease threshold of the compression indicator as a dashed red contour."""
+    lam = ds["min_principal_stretch"].transpose(yname, xname).values
+    level = ds["min_principal_stretch"].attrs.get("crease_stretch")
+    if level is None or np.isfinite(lam).sum() < 4 or not np.nanmin(lam) < level < np.nanmax(lam):
+        return
+    ax.contour(x, y, np.ma.masked_invalid(lam), levels=[level], colors="r", linestyles="--")
+    ax.plot([], [], "r--", label=f"smallest stretch {level}: crease threshold")
 
 
 def heat_map(ds, var: str, path: Path) -> Path:
@@ -85,6 +98,8 @@ def heat_map(ds, var: str, path: Path) -> Path:
         if np.isfinite(b).sum() >= 4 and np.nanmin(b) < 0.0 < np.nanmax(b):
             ax.contour(x, y, np.ma.masked_invalid(b), levels=[0.0], colors="r", linewidths=2)
             ax.plot([], [], "r-", lw=2, label="bistable: snap-back pressure < 0")
+    if var == "min_principal_stretch":
+        _crease_outline(ds, ax, x, y, xname, yname)
     xx, yy = np.meshgrid(x, y)
     for state, style in (("failed", "rx"), ("invalid", "o"), ("pending", "k+")):
         mask = status == state
@@ -149,7 +164,10 @@ def plot_study(folder: str | Path) -> list[Path]:
     with xr.open_dataset(folder / "study.nc", engine="h5netcdf") as ds:
         ds = ds.load()
     two_axes = len(ds["status"].dims) == 2 and "point" not in ds["status"].dims
-    for var in qoi_variables(ds):
+    variables = qoi_variables(ds)
+    if "min_principal_stretch" in ds and np.isfinite(ds["min_principal_stretch"].values).any():
+        variables.append("min_principal_stretch")  # the compression indicator, where recorded
+    for var in variables:
         if two_axes:
             paths.append(heat_map(ds, var, figures / f"map_{var}.png"))
         paths.append(line_plots(ds, var, figures / f"lines_{var}.png"))

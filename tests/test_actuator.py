@@ -370,3 +370,50 @@ def test_mirror_follower_hands_the_cycle_to_the_full_model_and_back(monkeypatch)
     positions = np.concatenate([cycle.loading_positions, cycle.unloading_positions]).astype(int)
     assert np.all(followed["stability"]["unstable"]["volume"][positions] == 0)
     assert cycle.unloading_volume[-1] == pytest.approx(cycle.loading_volume[0], rel=1e-10)
+
+
+@pytest.mark.mpi
+def test_min_principal_stretch_of_homogeneous_and_graded_deformations():
+    # The shell's smallest principal stretch (the crease indicator, workbench.actuator), on 1
+    # rank and under mpirun -n 2: 1 at rest; for u = (A - I) X with A = R diag(0.7, 1, 1/0.7)
+    # (a rotation after a plane-strain stretch; P2 holds it exactly) 0.7 at every point; for
+    # the graded stretch u_x = a x^2 / 2 (lambda_x = 1 + a x) 1 + a x_min at the shell's
+    # smallest x (off the clamp), which is where it is reported. Bounds 1e-10 (round-off) and, for the graded
+    # field, 5e-4: x^2 is not in the curved cells' isoparametric P2 space (measured 1.3e-4).
+    from workbench.actuator import CREASE_STRETCH, ActuatorModel, compression_note
+
+    settings = ActuatorSettings.from_scene(
+        load_scene("studies/scenes/eccentric_dome.toml", [*DEVICE, "geometry.s=2.0"])
+    )
+    model = ActuatorModel(MPI.COMM_WORLD, settings)
+    lam, _ = model.min_principal_stretch()
+    assert lam == pytest.approx(1.0, abs=1e-12)
+
+    def set_displacement(f):
+        model.u.interpolate(f)
+        pb = model.problem
+        pb.state.x.array[model._u_map] = model.u.x.array
+        pb.state.x.scatter_forward()
+
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    A = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]]) @ np.diag([0.7, 1.0, 1 / 0.7])
+    set_displacement(lambda X: (A - np.eye(3)) @ X)
+    lam, _ = model.min_principal_stretch()
+    assert lam == pytest.approx(0.7, abs=1e-10)
+
+    a = 0.08
+    set_displacement(lambda X: np.vstack([a * X[0] ** 2 / 2, 0 * X[1], 0 * X[2]]))
+    lam, where = model.min_principal_stretch()
+    x_min = MPI.COMM_WORLD.allreduce(float(model._stretch_X[..., 0].min()), op=MPI.MIN)
+    # the cells at the clamp (z = 0) are left out: every point lies below the clamp plane
+    z_max = MPI.COMM_WORLD.allreduce(float(model._stretch_X[..., 2].max()), op=MPI.MAX)
+    assert z_max < -0.1 and -5.2 < x_min < -4.5
+    assert lam == pytest.approx(1 + a * x_min, abs=5e-4)
+    assert where[0] == pytest.approx(x_min, abs=1e-12)
+    record = {
+        "min_principal_stretch": lam,
+        **{f"min_stretch_{k}": v for k, v in zip("xyz", where, strict=True)},
+    }
+    assert lam < CREASE_STRETCH and "below the plane-strain crease threshold" in compression_note(
+        record
+    )

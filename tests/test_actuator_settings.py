@@ -1,5 +1,6 @@
 """Scene validation of the actuator: every bad key or value is named before any meshing."""
 
+import numpy as np
 import pytest
 
 from workbench.actuator import ActuatorSettings
@@ -86,3 +87,25 @@ def test_any_petsc_option_can_be_set_from_the_command_line():
     }
     with pytest.raises(SettingsError, match="solver.typo"):
         load_scene(SCENE, ["solver.typo.x=1"])
+
+
+def test_snaps_in_a_row_count_only_snaps_close_to_the_one_before():
+    # cycle.max_snaps bounds a creeping cycle (snaps one after the other, 2 min_step apart),
+    # not a dome that snaps often: the thin concentric dome's measured snaps (t = 0.15, mesh
+    # 0.5, V - V0 in mm^3, largest step 220 / 24) never make a row; 8 creeping snaps make 8.
+    from workbench.device_cycle import snap_streak
+
+    max_step = 220.0 / 24
+    measured = [3.9, 19.95, 91.9, 125.9, 179.7, 189.0, 178.6, 153.6, 119.8, 27.77, 4.78]
+    streak = (0, None)
+    for c in measured:
+        streak = snap_streak(streak, c, max_step)
+        assert streak == (1, c)
+    creeping = 120.0 + 2e-3 * max_step * np.arange(8)
+    streak = (0, None)
+    for c in creeping:
+        streak = snap_streak(streak, c, max_step)
+    assert streak == (8, creeping[-1])
+    # one step away still continues the row, farther starts a new one
+    assert snap_streak((3, 10.0), 10.0 + max_step, max_step)[0] == 4
+    assert snap_streak((3, 10.0), 10.0 + 1.01 * max_step, max_step)[0] == 1

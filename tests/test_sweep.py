@@ -21,7 +21,14 @@ from workbench.sweep import run_sweep
 TINY = Path(__file__).parent / "data" / "tiny_study.toml"
 ROOT = Path(__file__).resolve().parents[1]
 # Variables that must agree between runs (everything but times and who ran it).
-RESULT_VARS = ("W_in_mJ", "W_out_mJ", "hysteresis_ratio", "tip_extent_x_mm", "tip_extent_y_mm")
+RESULT_VARS = (
+    "W_in_mJ",
+    "W_out_mJ",
+    "hysteresis_ratio",
+    "tip_extent_x_mm",
+    "tip_extent_y_mm",
+    "min_principal_stretch",
+)
 
 
 def open_study(folder) -> xr.Dataset:
@@ -66,6 +73,13 @@ def test_tiny_sweep_gathers_every_point_into_study_nc(serial_sweep):
         )
         assert ds["W_in_mJ"].values[i, j] == pytest.approx(summary["W_in_mJ"], rel=1e-12)
         assert ds["dofs"].values[i, j] == summary["dofs"]
+        lam = summary["compression"]["min_principal_stretch"]
+        assert ds["min_principal_stretch"].values[i, j] == pytest.approx(lam, rel=1e-12)
+    # The compression indicator: the inflated thick caps compress their shell somewhat (the
+    # measured smallest stretch 0.8-0.9), far from the crease threshold, which none reaches.
+    lam = ds["min_principal_stretch"].values
+    assert (lam > 0.7).all() and (lam < 0.99).all()
+    assert np.isnan(ds["crease_volume_change"].values).all()
     # No jumps below the snap (12 mm^3 is before it): H = 0 to round-off, the work goes in and
     # comes out; a thicker shell stores more energy for the same volume.
     assert np.abs(ds["hysteresis_ratio"].values).max() < 1e-10
@@ -84,6 +98,7 @@ def test_post_redraws_every_figure_from_study_nc_alone(serial_sweep, tmp_path):
     assert code.returncode == 0, code.stderr.decode()
     maps = sorted(p.name for p in (tmp_path / "figures").glob("map_*.png"))
     assert "map_W_in_mJ.png" in maps and "map_hysteresis_ratio.png" in maps
+    assert "map_min_principal_stretch.png" in maps
     assert len(list((tmp_path / "figures").glob("lines_*.png"))) == len(maps)
 
 

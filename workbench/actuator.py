@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import ufl
 from dolfinx import fem
+from dolfinx import mesh as dmesh
 from mpi4py import MPI
 
 from workbench import MBAR, __version__
@@ -71,6 +72,12 @@ SCENE_TABLES = [
     "cycle",
     "snap",
 ]
+
+# A neo-Hookean half-space compressed in plane strain creases (folds into self-contact) at
+# the principal stretch 0.646 (compressive strain 0.354; Hong, Zhao & Suo, Appl. Phys. Lett.
+# 95, 111901, 2009), before its linear (Biot) instability at 0.544. The model has no contact:
+# a shell compressed below this stretch has left the states it can represent faithfully.
+CREASE_STRETCH = 0.646
 
 # The paper's numbers (Li et al.; see shared/REFERENCE.md), for the printed comparison.
 PAPER = {
@@ -402,6 +409,25 @@ class ActuatorModel:
             fem.form(eq * (1 - left) * dx),
             fem.form((1 - left) * dx),
         ]
+        # Surface compression: C = F^T F at the corners and edge midpoints of each shell cell,
+        # whose smallest eigenvalue is lambda_min^2. Left out: the tip disc, and the cells with
+        # a vertex on the clamp (the clamped face's edges are corners of the domain, where the
+        # strain is singular and grows with refinement).
+        corners = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+        edges = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+        points = np.vstack([corners, [(corners[a] + corners[b]) / 2 for a, b in edges]])
+        n_owned_cells = mesh.topology.index_map(3).size_local
+        shell = mesh_data.cell_tags.find(SHELL)
+        mesh.topology.create_connectivity(fdim, 0)
+        mesh.topology.create_connectivity(0, 3)
+        clamp_vertices = dmesh.compute_incident_entities(
+            mesh.topology, mesh_data.facet_tags.find(CLAMP), fdim, 0
+        )
+        at_clamp = dmesh.compute_incident_entities(mesh.topology, clamp_vertices, 0, 3)
+        shell = np.setdiff1d(shell[shell < n_owned_cells], at_clamp)
+        self._shell_cells = shell.astype(np.int32)
+        self._cauchy_green = fem.Expression(F.T * F, points, comm=comm)
+        self._stretch_X = fem.Expression(X, points, comm=comm).eval(mesh, self._shell_cells)
         self._frames: list[np.ndarray] = []
         self._p1 = None
 
@@ -450,6 +476,24 @@ class ActuatorModel:
         """Mean equivalent strain of the shallow (x < x_mid) and steep (x > x_mid) flank."""
         vals = [self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM) for f in self._flank_forms]
         return vals[0] / vals[1], vals[2] / vals[3]
+
+    def min_principal_stretch(self) -> tuple[float, np.ndarray]:
+        """Smallest principal stretch of the shell and where it is (mm).
+
+        lambda_min = sqrt(min eig C), C = F^T F, at the corners and edge midpoints of every
+        shell cell (the points on the cell faces, where a bent shell is most compressed), the
+        tip disc and the cells at the clamp left out; the location is in the reference
+        configuration. A neo-Hookean surface compressed in plane
+        strain creases at lambda = :data:`CREASE_STRETCH`.
+        """
+        C = self._cauchy_green.eval(self.mesh, self._shell_cells).reshape(-1, 3, 3)
+        local = (np.inf, np.zeros(3))
+        if len(C):
+            lam2 = np.linalg.eigvalsh(C)[:, 0]
+            i = int(np.argmin(lam2))
+            local = (math.sqrt(max(lam2[i], 0.0)), self._stretch_X.reshape(-1, 3)[i].copy())
+        best = min(self.comm.allgather(local), key=lambda v: v[0])
+        return best[0], best[1]
 
     def store_frame(self) -> None:
         """Keep the vertex displacement of this state (rank 0 gathers) for pictures."""
@@ -531,6 +575,7 @@ def trace(
         def observe(problem, point) -> tuple[int, int]:
             tip, tilt = m.pillar()
             left, right = m.flank_strains()
+            lam_min, lam_at = m.min_principal_stretch()
             t_probe = time.perf_counter()
             n_neg = n_anti = -1
             device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
@@ -569,6 +614,10 @@ def trace(
                     "tilt_deg": tilt,
                     "flank_strain_shallow": left,
                     "flank_strain_steep": right,
+                    "min_principal_stretch": lam_min,
+                    "min_stretch_x": lam_at[0],
+                    "min_stretch_y": lam_at[1],
+                    "min_stretch_z": lam_at[2],
                     "strain_energy": problem.strain_energy(),
                 }
             )
@@ -587,7 +636,8 @@ def trace(
                 f"  state {len(records):3d} ({point.device}"
                 f"{', full model' if m is not model else ''}): V - V0 = "
                 f"{point.volume - v0:9.4f} mm^3, p = {point.pressure / MBAR:8.3f} mbar, tip z = "
-                f"{tip[2]:7.3f} mm, tilt = {tilt:6.2f} deg, {point.iterations} its, "
+                f"{tip[2]:7.3f} mm, tilt = {tilt:6.2f} deg, lambda_min = {lam_min:.3f}, "
+                f"{point.iterations} its, "
                 f"{records[-1]['jacobians']} LUs"
                 + (
                     f", predictor off by {point.correction:.3g} mm" if point.correction >= 0 else ""
@@ -616,6 +666,8 @@ def trace(
     t_path = time.perf_counter() - t0
     if writer is not None:
         writer.close()
+    if outcome["status"] != "complete" and records:
+        outcome["message"] += "; " + compression_note(records[-1])
 
     arrays = {k: np.array([r[k] for r in records]) for k in records[0]}
     # The arc length of the path method, the control variable of the device method.
@@ -882,6 +934,42 @@ def _trace_path(comm, settings, model, probe, observe, records, show_progress) -
     return {"status": path.status, "message": path.message, "events": path.events}
 
 
+def compression_note(record: dict) -> str:
+    """How compressed the shell is at a state (the last good one of a failed cycle)."""
+    lam = record["min_principal_stretch"]
+    at = ", ".join(f"{record[f'min_stretch_{c}']:.2f}" for c in "xyz")
+    verdict = (
+        "below the plane-strain crease threshold of a neo-Hookean surface, "
+        f"{CREASE_STRETCH}: the surface there would fold into self-contact, which the model "
+        "(no contact) cannot follow"
+        if lam < CREASE_STRETCH
+        else f"above the plane-strain crease threshold {CREASE_STRETCH}"
+    )
+    return (
+        f"at the last good state the shell's smallest principal stretch is {lam:.3f} at "
+        f"({at}) mm, {verdict}"
+    )
+
+
+def compression_summary(arrays: dict, v0: float) -> dict:
+    """The most compressed state of the shell over the run (for summary.json)."""
+    lam = arrays["min_principal_stretch"]
+    i = int(np.argmin(lam))
+    below = np.nonzero(lam < CREASE_STRETCH)[0]
+    return {
+        "min_principal_stretch": float(lam[i]),
+        "state": i,
+        "volume_change_mm3": float(arrays["cavity_volume"][i] - v0),
+        "location_mm": [float(arrays[f"min_stretch_{c}"][i]) for c in "xyz"],
+        "crease_stretch": CREASE_STRETCH,
+        # the first state compressed below the crease threshold (None: none is)
+        "first_state_below": int(below[0]) if len(below) else None,
+        "first_volume_change_below_mm3": (
+            float(arrays["cavity_volume"][below[0]] - v0) if len(below) else None
+        ),
+    }
+
+
 def _rest_point(pb):
     from workbench.stepping import PathPoint
 
@@ -961,6 +1049,7 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "snap_events": result["snap_events"],
         "critical_points": (result["stability"] or {}).get("critical_points", []),
         "mirror_symmetry": result["mirror_symmetry"],
+        "compression": compression_summary(result["arrays"], result["rest_volume"]),
         "time_stability_s": result["time_stability_s"],
         "dofs": result["dofs"],
         "dofs_full_model": result.get("dofs_full_model"),
@@ -1038,6 +1127,9 @@ def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out:
         ("strain_energy", "mJ"),
         ("step_wall_time", "s"),
         ("predictor_error", "mm"),
+        ("min_stretch_x", "mm"),
+        ("min_stretch_y", "mm"),
+        ("min_stretch_z", "mm"),
     ):
         ds[name].attrs["units"] = unit
     for device in result["cycles"]:

@@ -43,6 +43,20 @@ UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
 SWITCH_ENERGY = 1e-6
 
 
+def snap_streak(
+    streak: tuple[int, float | None], control: float, max_step: float
+) -> tuple[int, float]:
+    """The snaps in a row after one at ``control``: ``(count, control)``.
+
+    ``streak`` is the count so far and the last snap's control (None: no snap yet); a snap
+    within ``max_step`` (the leg's largest control step) of the last one continues the row,
+    any other starts a new one (see :attr:`CycleSettings.max_snaps`).
+    """
+    count, last = streak
+    close = last is not None and abs(control - last) <= max_step
+    return (count + 1 if close else 1), control
+
+
 @dataclass
 class CycleSettings:
     """Device stepping (``[cycle]``) and snap relaxation (``[snap]``).
@@ -52,7 +66,11 @@ class CycleSettings:
         min_step: Smallest step, x the largest: a limit point is located to this.
         bisections: Halvings of the step after which a state was unstable (locates a
             bifurcation in the control variable).
-        max_snaps: Snaps per leg before the leg is declared lost.
+        max_snaps: Snaps in a row, each within one largest control step of the one before,
+            after which the leg is declared lost (the cycle creeping on in small
+            relaxations, measured at a too small fail-fast limit); snaps farther apart start
+            the count again (the thin concentric dome, t = 0.15 mm, snaps 11 times in a
+            cycle, 10-92 mm^3 apart with a largest step of 9.2 mm^3).
         fold_approach: Fraction of the way to a predicted limit point a step may go (see
             :attr:`workbench.stepping.StepSettings.fold_guard`); 0 turns the prediction off
             (the limit point is then found by failed, halved steps).
@@ -287,7 +305,7 @@ class DeviceCycleRunner:
         cycle: dict,
         stop_volume: float | None = None,
         max_step: float | None = None,
-        snaps: int = 0,
+        snaps: tuple[int, float | None] = (0, None),
         crossed: tuple | None = None,
     ) -> bool:
         """Step the device's control from the current state to ``end``, snapping as needed.
@@ -295,8 +313,9 @@ class DeviceCycleRunner:
         With ``stop_volume`` the leg also ends (complete) at the first recorded state whose
         volume reaches it (pressure and gas loading: the inflation's end volume). A leg
         handed between the half and the full model goes on with its ``max_step`` and
-        ``snaps`` so far; ``crossed = (x, c, index)``: the current state is unstable, the
-        last stable one was ``x`` at ``c`` (record ``index``).
+        ``snaps`` so far (the snaps in a row and the last one's control, see
+        :attr:`CycleSettings.max_snaps`); ``crossed = (x, c, index)``: the current state is
+        unstable, the last stable one was ``x`` at ``c`` (record ``index``).
         """
         pb, s = self.problem, self.settings
         control = pb.control
@@ -361,9 +380,6 @@ class DeviceCycleRunner:
                 return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps, crossed)
             if path.status == "complete" or reached[0]:
                 return True
-            if snaps >= s.max_snaps:
-                cycle["message"] = f"{device} {phase}: more than {s.max_snaps} snaps"
-                return False
             direction = np.sign(end - c_stable)
             kick = None
             t0 = time.perf_counter()
@@ -454,7 +470,15 @@ class DeviceCycleRunner:
                 if x_prev is not None:
                     kick = self._secant_kick(x_fold, x_prev)
             origin = self._state_of(index_stable)
-            snaps += 1
+            snaps = snap_streak(snaps, c_snap, max_step)
+            if snaps[0] > s.max_snaps:
+                cycle["message"] = (
+                    f"{device} {phase}: more than {s.max_snaps} snaps in a row, each within one "
+                    f"control step ({max_step:.4g} {UNITS[device]}) of the one before, the last "
+                    f"at {device} = {c_snap:.6g} {UNITS[device]}: the cycle creeps on in small "
+                    "relaxations"
+                )
+                return False
             limit = self.runaway_volume
 
             def runaway(limit=limit) -> str | None:

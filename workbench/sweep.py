@@ -60,6 +60,11 @@ from workbench.study import (
 SWEEP_LOGGER = logging.getLogger("workbench.sweep")
 POINT_TIMES = ("wall_time_s", "time_mesh_s", "time_setup_s", "time_path_s", "time_stability_s")
 POINT_COUNTS = ("dofs", "steps", "newton_iterations")
+# The compression indicator (summary.json "compression"): study.nc variable -> summary key.
+COMPRESSION = {
+    "min_principal_stretch": "min_principal_stretch",
+    "crease_volume_change": "first_volume_change_below_mm3",
+}
 
 
 def _log(comm: MPI.Comm, msg: str) -> None:
@@ -320,6 +325,7 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
     floats = {v: np.full(n, np.nan) for v in qoi_vars.values()}
     floats.update({f"{v}_error_estimate": np.full(n, np.nan) for v in qoi_vars.values()})
     floats.update({k: np.full(n, np.nan) for k in POINT_TIMES})
+    floats.update({k: np.full(n, np.nan) for k in COMPRESSION})
     ints = {k: np.full(n, -1, dtype=np.int64) for k in (*POINT_COUNTS, "ranks", "refined")}
     text = {k: np.full(n, "", dtype=object) for k in ("status", "reason", "point_id")}
     counts = {"ok": 0, "failed": 0, "invalid": 0, "pending": 0}
@@ -345,6 +351,10 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
             floats[k][i] = summary.get(k, np.nan)
         for k in POINT_COUNTS:
             ints[k][i] = summary.get(k, -1)
+        compression = summary.get("compression") or {}  # also up to a failure
+        for k, key in COMPRESSION.items():
+            value = compression.get(key)
+            floats[k][i] = np.nan if value is None else value
         if status["status"] != "ok":
             continue  # QoIs of a broken path are not results
         for q, var in qoi_vars.items():
@@ -375,6 +385,20 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
         )
     for k in POINT_TIMES:
         ds[k].attrs["units"] = "s"
+    from workbench.actuator import CREASE_STRETCH
+
+    ds["min_principal_stretch"].attrs.update(
+        indicator="compression",
+        crease_stretch=CREASE_STRETCH,
+        meaning="smallest principal stretch of the shell over the point's states (up to the "
+        "failure for a failed point); below crease_stretch the surface would crease "
+        "(NaN: not recorded, results older than the indicator)",
+    )
+    ds["crease_volume_change"].attrs.update(
+        units="mm^3",
+        meaning="V - V0 of the first state compressed below crease_stretch (NaN: none, or "
+        "not recorded)",
+    )
     ds["status"].attrs["meaning"] = "ok / failed (reason) / invalid (scene rejected) / pending"
     ds["refined"].attrs["meaning"] = (
         "1: the result (ok or failed) is the second attempt's, with the study's refine "
