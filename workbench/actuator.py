@@ -483,8 +483,8 @@ class ActuatorModel:
         lambda_min = sqrt(min eig C), C = F^T F, at the corners and edge midpoints of every
         shell cell (the points on the cell faces, where a bent shell is most compressed), the
         tip disc and the cells at the clamp left out; the location is in the reference
-        configuration. A neo-Hookean surface compressed in plane
-        strain creases at lambda = :data:`CREASE_STRETCH`.
+        configuration. A neo-Hookean surface compressed in plane strain creases at
+        lambda = :data:`CREASE_STRETCH`.
         """
         C = self._cauchy_green.eval(self.mesh, self._shell_cells).reshape(-1, 3, 3)
         local = (np.inf, np.zeros(3))
@@ -940,8 +940,8 @@ def compression_note(record: dict) -> str:
     at = ", ".join(f"{record[f'min_stretch_{c}']:.2f}" for c in "xyz")
     verdict = (
         "below the plane-strain crease threshold of a neo-Hookean surface, "
-        f"{CREASE_STRETCH}: the surface there would fold into self-contact, which the model "
-        "(no contact) cannot follow"
+        f"{CREASE_STRETCH}: a real surface may crease there (fold into self-contact), which "
+        "this model (no contact) cannot represent"
         if lam < CREASE_STRETCH
         else f"above the plane-strain crease threshold {CREASE_STRETCH}"
     )
