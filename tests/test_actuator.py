@@ -378,8 +378,9 @@ def test_min_principal_stretch_of_homogeneous_and_graded_deformations():
     # rank and under mpirun -n 2: 1 at rest; for u = (A - I) X with A = R diag(0.7, 1, 1/0.7)
     # (a rotation after a plane-strain stretch; P2 holds it exactly) 0.7 at every point; for
     # the graded stretch u_x = a x^2 / 2 (lambda_x = 1 + a x) 1 + a x_min at the shell's
-    # smallest x (off the clamp), which is where it is reported. Bounds 1e-10 (round-off) and, for the graded
-    # field, 5e-4: x^2 is not in the curved cells' isoparametric P2 space (measured 1.3e-4).
+    # smallest x (off the clamp), which is where it is reported. Bounds 1e-10 (round-off)
+    # and, for the graded field, 5e-4: x^2 is not in the curved cells' isoparametric P2
+    # space (measured 1.3e-4).
     from workbench.actuator import CREASE_STRETCH, ActuatorModel, compression_note
 
     settings = ActuatorSettings.from_scene(

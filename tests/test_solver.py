@@ -252,3 +252,24 @@ def test_a_step_is_easy_by_fresh_jacobians_under_reuse_and_by_iterations_without
     assert not is_easy(reuse, costly, easy_iterations=4, easy_jacobians=2)
     assert not is_easy(plain, chord, easy_iterations=4, easy_jacobians=2)
     assert is_easy(plain, SolveResult(True, "", 4, 0.0), easy_iterations=4, easy_jacobians=2)
+
+
+def test_a_failed_factorisation_is_named_and_the_solver_recovers(comm):
+    # MUMPS refusing the factorisation (ICNTL(23) = 1 MB of working memory: INFOG(1) = -19)
+    # fails the solve with PETSc's and MUMPS' reason, after one retry with a fresh analysis;
+    # once the limit is lifted the same system converges (the failed factor is not kept).
+    problem, _ = build_problem(comm, SphereCase(size=0.4))
+    system = problem.system
+    options = PETSc.Options()
+    prefix = system.snes.getOptionsPrefix()
+    options[f"{prefix}mat_mumps_icntl_23"] = 1
+    system.snes.getKSP().reset()  # the factor reads its options at the next set-up
+    problem.control = VolumeControl(target=1.1 * V0)
+    result = problem.solve()
+    assert not result.converged and result.reason == "DIVERGED_LINEAR_SOLVE"
+    assert "INFOG(1) = -19" in result.extra["factor_failure"]
+    del options[f"{prefix}mat_mumps_icntl_23"]
+    system.snes.getKSP().reset()
+    result = problem.solve()
+    assert result.converged and result.extra["factor_failure"] is None
+    assert problem.cavity_volume() == pytest.approx(1.1 * V0, rel=1e-9)

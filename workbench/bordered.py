@@ -33,6 +33,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from workbench.log import info
 from workbench.petsc_options import apply_options, unique_prefix
 
 DEFAULT_SNES_OPTIONS = {
@@ -307,35 +308,75 @@ class BorderedSystem:
                 return reason.DIVERGED_MAX_IT
         return reason.ITERATING
 
+    def factor_failure(self) -> str | None:
+        """Why the last factorisation failed (PETSc's reason, MUMPS' INFOG), None if it did not.
+
+        Collective: the reason is the largest over the ranks.
+        """
+        pc = self.snes.getKSP().getPC()
+        code = self.comm.allreduce(int(pc.getFailedReason()), op=MPI.MAX)
+        if code == int(PETSc.PC.FailedReason.NOERROR):
+            return None
+        names = {
+            getattr(PETSc.PC.FailedReason, k): k
+            for k in dir(PETSc.PC.FailedReason)
+            if not k.startswith("_")
+        }
+        text = names.get(code, str(code))
+        try:
+            factor = pc.getFactorMatrix()
+            text += f" (MUMPS INFOG(1) = {factor.getMumpsInfog(1)}, INFOG(2) = "
+            text += f"{factor.getMumpsInfog(2)})"
+        except PETSc.Error:
+            pass
+        return text
+
     def solve(self) -> SolveResult:
         """Run SNES from the current contents of :attr:`x` (the initial guess).
 
         With Jacobian reuse, a solve that fails in a chord iteration is repeated once from the
-        same guess as plain Newton. ``extra`` of the result holds the number of fresh Jacobians
-        of the last attempt and its residual norms.
+        same guess as plain Newton. A solve whose factorisation failed (e.g. MUMPS out of the
+        workspace its analysis reserved: a numeric factorisation reuses the first one's
+        analysis) is repeated once from the same guess after a fresh analysis
+        (``KSPReset``); the failure is logged and kept in ``extra["factor_failure"]``.
+        ``extra`` also holds the number of fresh Jacobians of the last attempt and its residual
+        norms.
         """
         t0 = time.perf_counter()
         r0, j0 = self.timings.residual, self.timings.jacobian
         ratio = self.reuse_ratio
-        guess = self.x.copy() if ratio > 0.0 else None
+        guess = self.x.copy()
         its = 0
+        retried = set()
+        factor_failure = None
         try:
-            for attempt in (0, 1) if guess is not None else (0,):
-                if attempt:  # retry as plain Newton from the same guess
-                    self.reuse_ratio = 0.0
-                    guess.copy(self.x)
+            while True:
                 self._norms, self._fresh, self._steps = [], [], []
                 self.snes.solve(None, self.x)
                 reason = self.snes.getConvergedReason()
                 its += self.snes.getIterationNumber()
                 fnorm = self.snes.getFunctionNorm()
                 converged = reason > 0 and np.isfinite(fnorm)
-                if converged or not self._fresh or self._fresh[-1]:
+                if converged:
+                    break
+                failure = None
+                if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+                    failure = self.factor_failure()
+                if failure is not None and "analysis" not in retried:
+                    # A fresh symbolic factorisation (analysis) at the next solve.
+                    retried.add("analysis")
+                    factor_failure = failure
+                    info(self.comm, f"    factorisation failed: {failure}; new analysis, retry")
+                    self.snes.getKSP().reset()
+                elif self._fresh and not self._fresh[-1] and "newton" not in retried:
+                    retried.add("newton")  # failed in a chord iteration: retry as plain Newton
+                    self.reuse_ratio = 0.0
+                else:
                     break  # a failure with a fresh Jacobian is Newton's own: no retry
+                guess.copy(self.x)
         finally:
             self.reuse_ratio = ratio
-            if guess is not None:
-                guess.destroy()
+            guess.destroy()
         elapsed = time.perf_counter() - t0
         self.timings.linear_solve += (
             elapsed - (self.timings.residual - r0) - (self.timings.jacobian - j0)
@@ -348,6 +389,7 @@ class BorderedSystem:
             "jacobians": sum(self._fresh),
             "history": list(self._norms),
             "updates": list(self._steps),
+            "factor_failure": factor_failure,
         }
         return SolveResult(converged, name, its, float(fnorm), extra)
 
