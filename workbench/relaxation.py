@@ -360,10 +360,11 @@ def relax(
             sigma *= 3.0
             velocity = None  # start the motion afresh
             if sigma > STUCK_SHIFT:
-                message = (
-                    f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); over its "
-                    f"last {len(recent) - 1} accepted steps the flow's "
+                message = f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); " + (
+                    f"over its last {len(recent) - 1} accepted steps the flow's "
                     + _localisation(problem, recent[0], x_k)
+                    if len(recent) > 1
+                    else "no step was accepted"
                 )
                 break
             continue
