@@ -256,7 +256,7 @@ def test_a_step_is_easy_by_fresh_jacobians_under_reuse_and_by_iterations_without
 
 def test_a_failed_factorisation_is_named_and_the_solver_recovers(comm):
     # MUMPS refusing the factorisation (ICNTL(23) = 1 MB of working memory: INFOG(1) = -19)
-    # fails the solve with PETSc's and MUMPS' reason, after one retry with a fresh analysis;
+    # fails the solve with PETSc's and MUMPS' reason, after two retries with a fresh analysis;
     # once the limit is lifted the same system converges (the failed factor is not kept).
     problem, _ = build_problem(comm, SphereCase(size=0.4))
     system = problem.system
@@ -273,3 +273,12 @@ def test_a_failed_factorisation_is_named_and_the_solver_recovers(comm):
     result = problem.solve()
     assert result.converged and result.extra["factor_failure"] is None
     assert problem.cavity_volume() == pytest.approx(1.1 * V0, rel=1e-9)
+    # A workspace error (INFOG(1) = -9, measured on the mirrored full model of the concentric
+    # t = 0.4 dome near a fold, INFOG(2) = 98.9M entries missing) raises ICNTL(14) 4x, and
+    # the next factorisation uses it.
+    assert "ICNTL(14) raised to 800 %" in system._recover_factorisation(-9)
+    assert "3200 %" in system._recover_factorisation(-9)
+    assert system._recover_factorisation(-10) == "new analysis"
+    problem.control = VolumeControl(target=1.2 * V0)
+    assert problem.solve().converged
+    assert system.snes.getKSP().getPC().getFactorMatrix().getMumpsIcntl(14) == 3200

@@ -51,6 +51,13 @@ DEFAULT_SNES_OPTIONS = {
 }
 
 
+# MUMPS errors of a too small workspace (the user's guide: increase ICNTL(14) and refactorise).
+MUMPS_WORKSPACE_ERRORS = (-8, -9)
+# Retries of one solve after a failed factorisation (each with a fresh analysis; a workspace
+# error also raises ICNTL(14) 4x: 200 -> 800 -> 3200 %).
+MAX_FACTOR_RETRIES = 2
+
+
 @dataclass
 class SolverTimings:
     """Accumulated wall time (s) of the parts of the Newton solves."""
@@ -308,10 +315,11 @@ class BorderedSystem:
                 return reason.DIVERGED_MAX_IT
         return reason.ITERATING
 
-    def factor_failure(self) -> str | None:
-        """Why the last factorisation failed (PETSc's reason, MUMPS' INFOG), None if it did not.
+    def factor_failure(self) -> tuple[str, int] | None:
+        """Why the last factorisation failed, None if it did not.
 
-        Collective: the reason is the largest over the ranks.
+        Returns PETSc's reason with MUMPS' INFOG(1), INFOG(2) as text, and INFOG(1) (0 if not
+        MUMPS). Collective: the reason is the largest over the ranks.
         """
         pc = self.snes.getKSP().getPC()
         code = self.comm.allreduce(int(pc.getFailedReason()), op=MPI.MAX)
@@ -322,14 +330,32 @@ class BorderedSystem:
             for k in dir(PETSc.PC.FailedReason)
             if not k.startswith("_")
         }
-        text = names.get(code, str(code))
+        text, infog1 = names.get(code, str(code)), 0
         try:
             factor = pc.getFactorMatrix()
-            text += f" (MUMPS INFOG(1) = {factor.getMumpsInfog(1)}, INFOG(2) = "
-            text += f"{factor.getMumpsInfog(2)})"
+            infog1 = int(factor.getMumpsInfog(1))
+            text += f" (MUMPS INFOG(1) = {infog1}, INFOG(2) = {factor.getMumpsInfog(2)})"
         except PETSc.Error:
             pass
-        return text
+        return text, infog1
+
+    def _recover_factorisation(self, infog1: int) -> str:
+        """Prepare a fresh factorisation after a failed one; returns what was done.
+
+        MUMPS' workspace errors (INFOG(1) = -8, -9: the workspace its analysis reserved is too
+        small, as with many delayed pivots near a singular point) raise the workspace
+        margin ICNTL(14) 4x for the rest of the run; any failure gets a new analysis
+        (``KSPReset``: the next set-up factorises from scratch, reading the options again).
+        """
+        done = "new analysis"
+        if infog1 in MUMPS_WORKSPACE_ERRORS:
+            options = PETSc.Options()
+            key = f"{self.snes.getOptionsPrefix()}mat_mumps_icntl_14"
+            margin = 4 * int(options.getInt(key, DEFAULT_SNES_OPTIONS["mat_mumps_icntl_14"]))
+            options[key] = margin
+            done = f"MUMPS workspace margin ICNTL(14) raised to {margin} %, " + done
+        self.snes.getKSP().reset()
+        return done
 
     def solve(self) -> SolveResult:
         """Run SNES from the current contents of :attr:`x` (the initial guess).
@@ -337,8 +363,9 @@ class BorderedSystem:
         With Jacobian reuse, a solve that fails in a chord iteration is repeated once from the
         same guess as plain Newton. A solve whose factorisation failed (e.g. MUMPS out of the
         workspace its analysis reserved: a numeric factorisation reuses the first one's
-        analysis) is repeated once from the same guess after a fresh analysis
-        (``KSPReset``); the failure is logged and kept in ``extra["factor_failure"]``.
+        analysis) is repeated from the same guess after :meth:`_recover_factorisation`, at
+        most ``MAX_FACTOR_RETRIES`` times; the failure is logged and kept in
+        ``extra["factor_failure"]``.
         ``extra`` also holds the number of fresh Jacobians of the last attempt and its residual
         norms.
         """
@@ -347,8 +374,8 @@ class BorderedSystem:
         ratio = self.reuse_ratio
         guess = self.x.copy()
         its = 0
-        retried = set()
-        factor_failure = None
+        newton_retried = False
+        factor_failure, factor_retries = None, 0
         try:
             while True:
                 self._norms, self._fresh, self._steps = [], [], []
@@ -362,14 +389,13 @@ class BorderedSystem:
                 failure = None
                 if reason == PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
                     failure = self.factor_failure()
-                if failure is not None and "analysis" not in retried:
-                    # A fresh symbolic factorisation (analysis) at the next solve.
-                    retried.add("analysis")
-                    factor_failure = failure
-                    info(self.comm, f"    factorisation failed: {failure}; new analysis, retry")
-                    self.snes.getKSP().reset()
-                elif self._fresh and not self._fresh[-1] and "newton" not in retried:
-                    retried.add("newton")  # failed in a chord iteration: retry as plain Newton
+                if failure is not None and factor_retries < MAX_FACTOR_RETRIES:
+                    factor_retries += 1
+                    factor_failure = failure[0]
+                    done = self._recover_factorisation(failure[1])
+                    info(self.comm, f"    factorisation failed: {failure[0]}; {done}, retry")
+                elif self._fresh and not self._fresh[-1] and not newton_retried:
+                    newton_retried = True  # failed in a chord iteration: retry as plain Newton
                     self.reuse_ratio = 0.0
                 else:
                     break  # a failure with a fresh Jacobian is Newton's own: no retry
