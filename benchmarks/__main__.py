@@ -9,6 +9,7 @@ BENCHMARKS = {
     "actuator": "benchmarks.actuator",
     "sweep": "benchmarks.sweep",
     "thickness": "benchmarks.thickness",
+    "factorisation": "benchmarks.factorisation",
 }
 
 

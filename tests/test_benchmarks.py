@@ -44,3 +44,17 @@ def test_a_run_of_another_scene_is_refused_naming_the_keys(tmp_path):
     fake_run(tmp_path / "run", scene)
     with pytest.raises(ValueError, match=r"material\.split, mesh\.layers differ"):
         row_from_run(label, overrides, tmp_path / "run")
+
+
+def test_a_shell_on_the_same_mesh_factorises_in_a_fraction_of_the_solid_flops():
+    """The shell proposal's measurement (README): 0.112x / 0.189x the solid's flops at 0.5 mm."""
+    from mpi4py import MPI
+
+    from benchmarks.factorisation import measure
+
+    solid, shell5, shell6 = measure(MPI.COMM_SELF, 0.5)
+    assert solid["unknowns"] == pytest.approx(23003, rel=0.02)  # the actuator rung's dofs
+    assert 3.0 < solid["gflop"] < 4.0
+    assert 0.08 < shell5["gflop_vs_solid"] < 0.15  # 5 unknowns per P2 node
+    assert 0.14 < shell6["gflop_vs_solid"] < 0.25  # 6 unknowns per P2 node
+    assert shell5["factor_entries"] < 0.3 * solid["factor_entries"]
