@@ -14,10 +14,13 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
-# The actuator scene at its default fidelity (README). One BLAS thread: on the shared 2-core
-# machine OpenBLAS threads made the LU 1.3x and a 23k-dof dot product 7x slower.
+# The actuator scene at its default fidelity (README), on DEMO_RANKS ranks: with 2 the
+# error estimate's coarse cycle runs on rank 1 beside the fine one on rank 0. One BLAS thread:
+# on the shared 2-core machine OpenBLAS threads made the LU 1.3x and a 23k-dof dot product 7x
+# slower.
+DEMO_RANKS ?= 2
 demo: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 $(PY) -m workbench demo --out $(OUT)/demo
+	OPENBLAS_NUM_THREADS=1 $(MPIRUN) -n $(DEMO_RANKS) $(PY) -m workbench demo --out $(OUT)/demo
 
 test: test-serial test-mpi
 

@@ -418,3 +418,46 @@ def test_min_principal_stretch_of_homogeneous_and_graded_deformations():
     assert lam < CREASE_STRETCH and "below the plane-strain crease threshold" in compression_note(
         record
     )
+
+
+@pytest.mark.mpi
+def test_the_error_estimate_is_richardson_on_its_coarse_run_on_one_or_two_groups(tmp_path):
+    # fidelity.error_estimate: a second cycle at mesh.size x coarse_factor, capped at the
+    # coarsest mesh (2.5 t = 1.0 here), Richardson of order 2 into summary.json. On 1 rank the
+    # two cycles run one after the other; under mpirun -n 2 at the same time, the fine one on
+    # rank 0 and the coarse one on rank 1 (coarse.log). Either way the estimate is
+    # |Q_h - Q_rh| / (r^2 - 1) with r = 1.0 / 0.7, and the coarse QoIs equal those of the
+    # coarse scene run by itself on all ranks (1 vs 2 ranks: to solver tolerance, 1e-7).
+    from dataclasses import replace
+
+    from workbench.actuator import QOI_KEYS, device_qois
+
+    comm = MPI.COMM_WORLD
+    overrides = [
+        *[o for o in DEVICE if not o.startswith(("mesh.size", "loading.volume_change"))],
+        "mesh.size=0.7",
+        "loading.volume_change=4.0",  # before the fold at 11.3 mm^3: a smooth, cheap cycle
+        "cycle.steps=4",
+        "fidelity.error_estimate=true",
+    ]
+    scene = load_scene("studies/scenes/eccentric_dome.toml", overrides)
+    out = tmp_path if comm.size == 1 else comm.bcast(tmp_path if comm.rank == 0 else None)
+    assert run_scene(scene, out, comm, progress=False) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    run = summary["error_estimate_run"]
+    assert run["status"] == "complete" and run["ranks"] == 1 and summary["ranks"] == 1
+    assert (out / "coarse.log").exists() == (comm.size > 1)
+    q = summary["devices"]["volume"]
+    r = 1.0 / 0.7
+    for key in QOI_KEYS:
+        if q[key] is not None:
+            expected = abs(q[key] - q["coarse"][key]) / (r**2 - 1.0)
+            assert summary["error_estimate"][key] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    assert summary["error_estimate"]["W_in_mJ"] > 0.0  # the meshes differ: a nonzero estimate
+    settings = ActuatorSettings.from_scene(scene)
+    coarse = trace(
+        comm, replace(settings, mesh=replace(settings.mesh, size=1.0)), show_progress=False
+    )
+    alone = device_qois(coarse, "volume")
+    for key in ("W_in_mJ", "W_out_mJ", "tip_extent_x_mm", "tip_extent_y_mm"):
+        assert q["coarse"][key] == pytest.approx(alone[key], rel=1e-7)

@@ -1016,12 +1016,15 @@ QOI_KEYS = (
 
 
 def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = None) -> dict:
-    """summary.json: per-device QoIs (with error estimates when a coarse run is given)."""
+    """summary.json: per-device QoIs, with error estimates given the coarse run's QoIs.
+
+    ``coarse`` is :func:`_coarse_qois` of the coarse run (None: no estimate).
+    """
     devices = {}
     for device in settings.devices:
         q = device_qois(result, device)
         if coarse is not None:
-            qc = device_qois(coarse, device)
+            qc = coarse["devices"][device]
             ratio = settings.coarse_factor
             estimates = {}
             for key in QOI_KEYS:
@@ -1031,6 +1034,7 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
                 # Richardson, order 2 in h: e ~ |Q_h - Q_rh| / (r^2 - 1).
                 estimates[key] = abs(q[key] - qc[key]) / (ratio**2 - 1.0)
             q["error_estimate"] = estimates
+            q["coarse"] = {key: qc[key] for key in QOI_KEYS}
         devices[device] = q
     # Volume control (the cavity volume prescribed, as a syringe of incompressible fluid or
     # Abaqus' fluid flux without gas compliance) is the primary device; see README for gas.
@@ -1041,6 +1045,10 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "primary_device": primary,
         **{k: devices[primary][k] for k in QOI_KEYS},
         "error_estimate": devices[primary].get("error_estimate"),
+        # the coarse run's status and cost (its QoIs are in devices[...]["coarse"])
+        "error_estimate_run": None
+        if coarse is None
+        else {k: coarse[k] for k in ("status", "dofs", "ranks", "wall_time_s")},
         "devices": devices,
         "status": result["status"],
         "message": result["message"],
@@ -1177,10 +1185,106 @@ def _jsonable(obj):
     return obj
 
 
+def _coarse_settings(comm: MPI.Comm, settings: ActuatorSettings) -> ActuatorSettings | None:
+    """The error estimate's coarse run's settings (None: none asked for, or none coarser).
+
+    Its mesh is mesh.size x coarse_factor, at most the coarsest mesh the geometry admits.
+    """
+    if not settings.error_estimate:
+        return None
+    from geometry.params import SIZE_LIMIT_PER_T
+
+    coarsest = SIZE_LIMIT_PER_T[settings.mesh.order] * settings.geometry.t
+    size = min(settings.mesh.size * settings.coarse_factor, coarsest)
+    if size < 1.05 * settings.mesh.size:
+        info(comm, f"error estimate: skipped (mesh {settings.mesh.size} mm is the coarsest)")
+        return None
+    return replace(settings, mesh=replace(settings.mesh, size=size), fields=False, frames=False)
+
+
+def _coarse_qois(result: dict, devices) -> dict:
+    """What the error estimate needs of the coarse run: each device's QoIs, and its cost."""
+    return {
+        "devices": {device: device_qois(result, device) for device in devices},
+        "status": result["status"],
+        "dofs": result["dofs"],
+        "ranks": result["ranks"],
+        "wall_time_s": result["time_total_s"],
+    }
+
+
+def _trace_fine_and_coarse(comm, settings, coarse_settings, out: Path, progress: bool):
+    """The fine and the coarse cycle, one after the other on ``comm`` or at once on two groups.
+
+    With two ranks or more the coarse cycle runs on its own group (a third of the ranks, at
+    least one: the coarse mesh costs about 0.4x the fine one) while the others trace the fine
+    one; at this size a second rank speeds one cycle up little (README). Returns
+    ``(group, result, coarse)``: the communicator of the fine run (``comm`` itself when
+    sequential), its result (None on the coarse group) and the coarse QoIs (on every rank).
+    The coarse group logs to ``out/coarse.log``.
+    """
+    if coarse_settings is None:
+        return comm, trace(comm, settings, show_progress=progress, out=out), None
+    size = coarse_settings.mesh.size
+    if comm.size < 2 or settings.dynamics.enabled:  # the dynamic run reuses the fine group
+        result = trace(comm, settings, show_progress=progress, out=out)
+        info(comm, f"error estimate: coarse run at mesh size {size:.4g} mm")
+        coarse = trace(comm, coarse_settings, show_progress=progress)
+        return comm, result, _coarse_qois(coarse, settings.devices)
+    n_coarse = max(1, comm.size // 3)
+    coarse_root = comm.size - n_coarse
+    on_coarse = comm.rank >= coarse_root
+    group = comm.Split(color=int(on_coarse), key=comm.rank)
+    info(
+        comm,
+        f"error estimate: coarse run at mesh size {size:.4g} mm on rank(s) "
+        f"{coarse_root}..{comm.size - 1} at the same time (log: {out / 'coarse.log'})",
+    )
+    from workbench.jit import jit_cache
+    from workbench.log import setup_logging
+
+    result = coarse = error = None
+    try:
+        with jit_cache(None):  # both groups compile the same forms at the same moment
+            if on_coarse:
+                setup_logging(group, out / "coarse.log", verbose=False)
+                coarse_run = trace(group, coarse_settings, show_progress=False)
+                coarse = _coarse_qois(coarse_run, settings.devices)
+                coarse_run = None
+                setup_logging(comm)  # no handler: only rank 0 of the run logs
+            else:
+                result = trace(group, settings, show_progress=progress, out=out)
+    except Exception as exc:  # raised on every rank below: the other group must not wait
+        error = exc
+    errors = [e for e in comm.allgather(None if error is None else repr(error)) if e]
+    if errors:
+        if error is not None:
+            raise error
+        raise RuntimeError(f"the {'fine' if on_coarse else 'coarse'} run failed: {errors[0]}")
+    coarse = comm.bcast(coarse, root=coarse_root)
+    info(
+        comm,
+        f"error estimate: coarse run {coarse['status']}, {coarse['dofs']} dofs, "
+        f"{coarse['wall_time_s']:.1f} s",
+    )
+    return group, result, coarse
+
+
+def _free_group(comm: MPI.Comm, group: MPI.Comm) -> None:
+    """Empty PETSc's garbage on a split-off group, then free it (collective on ``group``)."""
+    if group is comm:
+        return
+    import gc
+
+    from petsc4py import PETSc
+
+    gc.collect()
+    PETSc.garbage_cleanup(group)
+    group.Free()
+
+
 def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> int:
     """``workbench run`` for ``kind = "actuator"``: trace, summarise, write, plot, compare."""
-    from dataclasses import replace
-
     settings = ActuatorSettings.from_scene(scene)
     out = Path(out)
     if comm.rank == 0:
@@ -1191,50 +1295,42 @@ def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> 
         f"actuator scene: {settings.variant} model, s = {settings.geometry.s} mm, "
         f"t = {settings.geometry.t} mm, mesh {settings.mesh.size} mm, {settings.formulation.kind}",
     )
-    result = trace(comm, settings, show_progress=progress, out=out)
-    coarse = None
-    if settings.error_estimate:
-        # mesh.size x coarse_factor, at most the coarsest mesh the geometry admits; the
-        # Richardson estimate uses the ratio actually run.
-        from geometry.params import SIZE_LIMIT_PER_T
+    coarse_settings = _coarse_settings(comm, settings)
+    if coarse_settings is not None:  # the Richardson estimate uses the ratio actually run
+        settings = replace(settings, coarse_factor=coarse_settings.mesh.size / settings.mesh.size)
+    group, result, coarse = _trace_fine_and_coarse(comm, settings, coarse_settings, out, progress)
+    status = None
+    if result is not None:  # the fine run's ranks
+        summary = summarize(result, settings, coarse)
+        write_results(group, result, summary, scene, out)
+        status = result["status"]
+        if comm.rank == 0:
+            from postprocess.actuator import plot_actuator
 
-        coarsest = SIZE_LIMIT_PER_T[settings.mesh.order] * settings.geometry.t
-        size = min(settings.mesh.size * settings.coarse_factor, coarsest)
-        if size < 1.05 * settings.mesh.size:
-            info(comm, f"error estimate: skipped (mesh {settings.mesh.size} mm is the coarsest)")
-        else:
-            coarse_settings = replace(
-                settings, mesh=replace(settings.mesh, size=size), fields=False, frames=False
-            )
-            settings = replace(settings, coarse_factor=size / settings.mesh.size)
-            info(comm, f"error estimate: coarse run at mesh size {size:.4g} mm")
-            coarse = trace(comm, coarse_settings, show_progress=progress)
-    summary = summarize(result, settings, coarse)
-    write_results(comm, result, summary, scene, out)
-    if comm.rank == 0:
-        from postprocess.actuator import plot_actuator
+            plot_actuator(out)
+            if settings.frames:
+                from postprocess.render import render_all
 
-        plot_actuator(out)
-        if settings.frames:
-            from postprocess.render import render_all
+                t0 = time.perf_counter()
+                render_all(out)
+                info(
+                    comm,
+                    f"pictures (frames/, cycle.gif, section.png): {time.perf_counter() - t0:.1f} s",
+                )
+        info(
+            comm,
+            f"{result['status']}: {result['dofs']} dofs, {summary['steps']} states, "
+            f"{result['newton_iterations']} Newton its, {summary['wall_time_s']:.1f} s",
+        )
+        if result["message"]:
+            info(comm, result["message"])
+        info(comm, "comparison with the paper (primary device: " + summary["primary_device"] + ")")
+        info(comm, comparison_table(summary))
+        if settings.dynamics.enabled:  # the dynamic flux cycle against this quasi-static path
+            from workbench.dynamics import run_dynamic
 
-            t0 = time.perf_counter()
-            render_all(out)
-            info(
-                comm,
-                f"pictures (frames/, cycle.gif, section.png): {time.perf_counter() - t0:.1f} s",
-            )
-    info(
-        comm,
-        f"{result['status']}: {result['dofs']} dofs, {summary['steps']} states, "
-        f"{result['newton_iterations']} Newton its, {summary['wall_time_s']:.1f} s",
-    )
-    if result["message"]:
-        info(comm, result["message"])
-    info(comm, "comparison with the paper (primary device: " + summary["primary_device"] + ")")
-    info(comm, comparison_table(summary))
-    if settings.dynamics.enabled:  # the dynamic flux cycle against this quasi-static path
-        from workbench.dynamics import run_dynamic
-
-        run_dynamic(comm, settings, out, quasi_static=result, show_progress=progress)
-    return 0 if result["status"] == "complete" else 1
+            run_dynamic(comm, settings, out, quasi_static=result, show_progress=progress)
+    result = None
+    _free_group(comm, group)
+    status = comm.bcast(status, root=0)
+    return 0 if status == "complete" else 1

@@ -38,7 +38,6 @@ import threading
 import time
 import traceback
 import uuid
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +47,7 @@ from petsc4py import PETSc
 from geometry import mesh_cache
 from workbench import __version__
 from workbench.config import SettingsError
+from workbench.jit import jit_cache
 from workbench.log import file_handler, setup_logging
 from workbench.study import (
     DEFAULT_COST_COEFFICIENT,
@@ -487,25 +487,6 @@ class _Monitor(threading.Thread):
 
 
 # -- the sweep --------------------------------------------------------------------------------
-
-
-@contextmanager
-def jit_cache(path: Path, timeout: int = 3600):
-    """Within the block, every form compiles into (or loads from) ``path``.
-
-    Waiting for another rank's compile of the same form may take up to ``timeout`` s: with
-    DOLFINx's default of 10 s, groups that compile the same forms at the same moment fail.
-    """
-    import dolfinx.jit
-
-    opts = dolfinx.jit.DOLFINX_DEFAULT_JIT_OPTIONS
-    saved = dict(opts)
-    opts["cache_dir"] = (Path(path), opts["cache_dir"][1])
-    opts["timeout"] = (int(timeout), opts["timeout"][1])
-    try:
-        yield
-    finally:
-        opts.update(saved)
 
 
 def _claim(out: Path, run_id: str, point: StudyPoint) -> bool:
