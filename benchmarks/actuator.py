@@ -45,6 +45,7 @@ FIDELITIES = [
     # snap-through is 26.68 mbar (-0.14 %), but Newton fails at V - V0 = 217.4 mm^3 on the
     # everted branch (dV/dp still > 0: a solver failure, not a fold), so the cycle stops.
     ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
+    ("P2-P1 h0.25 L1", ["mesh.size=0.25"]),
 ]
 TOLERANCE = 0.02  # relative difference from the reference run (the 2 %)
 

@@ -1235,10 +1235,11 @@ def _trace_fine_and_coarse(comm, settings, coarse_settings, out: Path, progress:
     coarse_root = comm.size - n_coarse
     on_coarse = comm.rank >= coarse_root
     group = comm.Split(color=int(on_coarse), key=comm.rank)
+    ranks = f"rank {coarse_root}" if n_coarse == 1 else f"ranks {coarse_root}-{comm.size - 1}"
     info(
         comm,
-        f"error estimate: coarse run at mesh size {size:.4g} mm on rank(s) "
-        f"{coarse_root}..{comm.size - 1} at the same time (log: {out / 'coarse.log'})",
+        f"error estimate: coarse run at mesh size {size:.4g} mm on {ranks} at the same time "
+        f"(log: {out / 'coarse.log'})",
     )
     from workbench.jit import jit_cache
     from workbench.log import setup_logging
