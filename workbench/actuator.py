@@ -5,20 +5,23 @@ Procedure (``workbench run studies/scenes/eccentric_dome.toml --out DIR``):
 1. Mesh the dome (:mod:`geometry`), full or half (mirror plane y = 0) model; clamp the base
    ring, u_y = 0 on the mirror plane; the tip disc is ``tip_stiffness`` times stiffer (the pillar
    glued on it).
-2. Trace the quasi-static equilibrium path from rest by pseudo-arc-length on (u, p)
-   (:mod:`workbench.arclength`), through every pressure and volume limit point, until the cavity
-   volume has grown by ``loading.volume_change``; the last point lands exactly there under
-   volume control.
+2. ``loading.method = "device"`` (the default): step each device's cycle under that device
+   (:mod:`workbench.device_cycle`): volume control from rest to V - V0 = ``volume_change`` and
+   back, then pressure and gas control if asked; where the device loses its branch (a limit
+   point or a bifurcation, told by the inertia of the constrained tangent,
+   :mod:`workbench.stability`) the snap is relaxed in pseudo-time (:mod:`workbench.relaxation`)
+   and the cycle goes on from where it lands; a half model can hand over to the mirrored full
+   model where its symmetry is lost (:mod:`workbench.mirror`). ``"path"``: one arc-length path
+   (:mod:`workbench.arclength`), every device's cycle derived from it.
 3. At every state: cavity pressure and volume, the pillar tip (rigid extension of the tip disc:
    best-fit rigid motion of the tip disc's upper face, applied to the pillar axis), its tilt,
-   the mean equivalent strain of the two flanks, the stored energy, Newton iterations, time.
-4. For each loading device (pressure, volume, gas with a dead volume) the loading and unloading
-   are derived from the traced path (:mod:`workbench.hysteresis`): jump points, snap-through and
-   snap-back pressures, W_in, W_out, H, and the pillar-tip loop with its swept area.
-
-The equilibrium path is traced once and is the same for inflation and deflation (a
-hyperelastic model is conservative); the loop of each device comes from its jumps. Branches
-that bifurcate from the traced one (symmetry breaking) are not followed: see the README.
+   the mean equivalent strain of the two flanks, the shell's smallest principal stretch, the
+   stored energy, the unstable-mode counts, Newton iterations, LUs, time.
+4. Per device: jump points, snap-through and snap-back pressures, W_in, W_out, H, and the
+   pillar-tip loop with its swept area (:func:`device_qois`); with ``fidelity.error_estimate``
+   a second cycle on a coarser mesh gives a Richardson estimate of each (at the same time on
+   its own ranks when there are two or more, :func:`_trace_fine_and_coarse`).
+5. ``results.nc``, ``summary.json``, plots and pictures in ``DIR`` (:func:`write_results`).
 """
 
 from __future__ import annotations
