@@ -441,7 +441,7 @@ def test_the_error_estimate_is_richardson_on_its_coarse_run_on_one_or_two_groups
         "fidelity.error_estimate=true",
     ]
     scene = load_scene("studies/scenes/eccentric_dome.toml", overrides)
-    out = tmp_path if comm.size == 1 else comm.bcast(tmp_path if comm.rank == 0 else None)
+    out = comm.bcast(tmp_path if comm.rank == 0 else None)  # rank 0's folder on every rank
     assert run_scene(scene, out, comm, progress=False) == 0
     summary = json.loads((out / "summary.json").read_text())
     run = summary["error_estimate_run"]

@@ -1244,7 +1244,7 @@ def _trace_fine_and_coarse(comm, settings, coarse_settings, out: Path, progress:
         f"error estimate: coarse run at mesh size {size:.4g} mm on {ranks} at the same time "
         f"(log: {out / 'coarse.log'})",
     )
-    from workbench.jit import jit_cache
+    from workbench.groups import jit_cache
     from workbench.log import setup_logging
 
     result = coarse = error = None
@@ -1272,19 +1272,6 @@ def _trace_fine_and_coarse(comm, settings, coarse_settings, out: Path, progress:
         f"{coarse['wall_time_s']:.1f} s",
     )
     return group, result, coarse
-
-
-def _free_group(comm: MPI.Comm, group: MPI.Comm) -> None:
-    """Empty PETSc's garbage on a split-off group, then free it (collective on ``group``)."""
-    if group is comm:
-        return
-    import gc
-
-    from petsc4py import PETSc
-
-    gc.collect()
-    PETSc.garbage_cleanup(group)
-    group.Free()
 
 
 def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> int:
@@ -1335,6 +1322,9 @@ def run_scene(scene: dict, out: Path, comm: MPI.Comm, progress: bool = True) -> 
 
             run_dynamic(comm, settings, out, quasi_static=result, show_progress=progress)
     result = None
-    _free_group(comm, group)
+    if group is not comm:
+        from workbench.groups import free_group
+
+        free_group(group)
     status = comm.bcast(status, root=0)
     return 0 if status == "complete" else 1

@@ -29,7 +29,6 @@ points do teach is the cost: the ETA and the dry run use a cost coefficient fitt
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
 import os
@@ -42,12 +41,11 @@ from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
-from petsc4py import PETSc
 
 from geometry import mesh_cache
 from workbench import __version__
 from workbench.config import SettingsError
-from workbench.jit import jit_cache
+from workbench.groups import empty_garbage, free_group, jit_cache
 from workbench.log import file_handler, setup_logging
 from workbench.study import (
     DEFAULT_COST_COEFFICIENT,
@@ -620,16 +618,9 @@ def run_sweep(
                 claimed = _claim(out, run_id, point) if group.rank == 0 else None
                 if group.bcast(claimed, root=0):
                     run_point(point, out, group, run_id, study, from_scratch=retry_failed)
-                    gc.collect()  # the point's PETSc objects, destroyed on the whole group
-                    PETSc.garbage_cleanup(group)
+                    empty_garbage(group)  # the point's PETSc objects, on the whole group
     finally:
-        # PETSc keeps the objects Python destroyed in a bin on each communicator, emptied
-        # collectively: empty the group's before freeing it (a 2-rank sweep of 7 points hung
-        # at exit, one rank in PETSc's exit-time cleanup duplicating COMM_WORLD, the other in
-        # MPI_Finalize).
-        gc.collect()
-        PETSc.garbage_cleanup(group)
-        group.Free()
+        free_group(group)  # PETSc's garbage on it emptied first (see free_group)
     comm.barrier()
     if monitor is not None:
         monitor.finish()
