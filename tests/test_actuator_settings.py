@@ -24,7 +24,7 @@ def test_reference_scene_resolves():
         ("geometry.t=-0.2", "geometry.t"),
         ("material.mu=0", "material.mu"),
         ("model.variant='quarter'", "model.variant"),
-        ("model.formulation='hybrid'", "formulation.kind"),
+        ("model.formulation='hybrid'", "model.formulation"),
         ("model.pressure_element='P2'", "formulation.pressure_element"),
         ("loading.volume_change=-5", "loading.volume_change"),
         ("loading.devices=['syringe']", "loading.devices"),

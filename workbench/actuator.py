@@ -51,6 +51,7 @@ from workbench.materials import NeoHookean
 from workbench.mirror import Discretisation, MirrorFollower, MirrorMap
 from workbench.problem import CavityProblem, Formulation
 from workbench.relaxation import RelaxationTerm
+from workbench.shell import ShellCavityProblem
 from workbench.stability import (
     AntisymmetricProbe,
     InertiaProbe,
@@ -178,15 +179,43 @@ class ActuatorSettings:
         check_keys(
             "model",
             model,
-            ["variant", "formulation", "pressure_element", "degree", "tip_stiffness"],
+            [
+                "variant",
+                "formulation",
+                "pressure_element",
+                "degree",
+                "tip_stiffness",
+                "thickness_points",
+            ],
         )
         variant = check_choice("model.variant", model.get("variant", "half"), ("half", "full"))
-        validate_geometry(geometry, mesh, variant)  # before any gmsh call
         formulation = Formulation(
-            kind=model.get("formulation", "mixed"),
+            kind=check_choice(
+                "model.formulation",
+                model.get("formulation", "mixed"),
+                ("mixed", "displacement", "shell"),
+            ),
             degree=model.get("degree", mesh.order),
             pressure_element=model.get("pressure_element", "P1"),
+            thickness_points=model.get("thickness_points", 2),
         )
+        # before any gmsh call
+        if formulation.kind == "shell":
+            from geometry.midsurface import validate_midsurface
+
+            validate_midsurface(geometry, mesh, variant)
+            if mesh.layers != 1:
+                raise SettingsError(
+                    f"mesh.layers = {mesh.layers} must be 1 with model.formulation = 'shell' "
+                    "(the shell integrates through the thickness: model.thickness_points)"
+                )
+            if scene.get("dynamics", {}).get("enabled", False):
+                raise SettingsError(
+                    "dynamics.enabled = true needs a solid model.formulation ('mixed' or "
+                    "'displacement'): the shell has no mass matrix yet"
+                )
+        else:
+            validate_geometry(geometry, mesh, variant)
         if formulation.degree != mesh.order:
             raise SettingsError(
                 f"model.degree = {formulation.degree} must equal mesh.order = {mesh.order} "
@@ -326,22 +355,52 @@ class ActuatorModel:
         self, comm: MPI.Comm, settings: ActuatorSettings, extra_residual=None, relaxation=False
     ):
         from geometry import CLAMP, SHELL, SYMMETRY, TIP, TIP_TOP, WETTED, build_actuator_mesh
+        from geometry.midsurface import build_midsurface_mesh
 
         self.comm = comm
         self.settings = settings
+        self.is_shell = is_shell = settings.formulation.kind == "shell"
+        g = settings.geometry
         t0 = time.perf_counter()
-        mesh_data, self.mesh_info = build_actuator_mesh(
-            comm, settings.geometry, settings.mesh, settings.variant
-        )
+        build = build_midsurface_mesh if is_shell else build_actuator_mesh
+        mesh_data, self.mesh_info = build(comm, g, settings.mesh, settings.variant)
         self.time_mesh = time.perf_counter() - t0
         mesh = mesh_data.mesh
         self.mesh = mesh
+        tdim = mesh.topology.dim
         half = settings.variant == "half"
         factor = 2.0 if half else 1.0
-        dirichlet = [(CLAMP, [0, 1, 2])] + ([(SYMMETRY, [1])] if half else [])
+        # Dirichlet components: u_x, u_y, u_z (and the shell's director rotations theta_1,
+        # theta_2, theta_1 turning the director out of the plane y = 0).
+        clamp = [0, 1, 2, 3, 4] if is_shell else [0, 1, 2]
+        symmetric, antisymmetric = ([1, 3], [0, 2, 4]) if is_shell else ([1], [0, 2])
+        dirichlet = [(CLAMP, clamp)] + ([(SYMMETRY, symmetric)] if half else [])
         t0 = time.perf_counter()
+        concave_side = np.array([g.s, 0.0, 10.0 * g.h])  # the shell's normal points up
 
         def cavity_problem(dirichlet_conditions, name, extra=None):
+            if is_shell:
+                return ShellCavityProblem(
+                    comm,
+                    mesh,
+                    mesh_data.facet_tags,
+                    settings.material,
+                    thickness=g.t,
+                    orientation=lambda X: concave_side - X,
+                    dirichlet=dirichlet_conditions,
+                    control=VolumeControl(target=0.0),
+                    wetted_side=-1,
+                    frame_axis=(0.0, 1.0, 0.0),
+                    thickness_points=settings.formulation.thickness_points,
+                    quadrature_degree=settings.formulation.quadrature_degree or 4,
+                    rest_volume=self.mesh_info["derived"]["cavity_volume"],
+                    symmetry_factor=factor,
+                    snes_options=settings.petsc,
+                    cell_tags=mesh_data.cell_tags,
+                    region_stiffness={TIP: settings.tip_stiffness},
+                    name=name,
+                    extra_residual=extra,
+                )
             return CavityProblem(
                 comm,
                 mesh,
@@ -368,22 +427,29 @@ class ActuatorModel:
         # Same mesh and space with the antisymmetric mirror condition: the symmetry check.
         self.mirror_problem = None
         if half and settings.stability and settings.mirror_check:
-            self.mirror_problem = cavity_problem([(CLAMP, [0, 1, 2]), (SYMMETRY, [0, 2])], "mirror")
+            self.mirror_problem = cavity_problem(
+                [(CLAMP, clamp), (SYMMETRY, antisymmetric)], "mirror"
+            )
         self.time_setup = time.perf_counter() - t0
         self.rest_volume = self.problem.cavity_volume()
         self.problem.control.target = self.rest_volume
 
         # Displacement in its own (collapsed) space, for the QoIs and outputs.
         pb = self.problem
-        if settings.formulation.kind == "mixed":
+        if settings.formulation.kind in ("mixed", "shell"):
             self.u_space, self._u_map = pb.space.sub(0).collapse()
         else:
             self.u_space, self._u_map = pb.space, np.arange(len(pb.state.x.array))
         self.u = fem.Function(self.u_space, name="displacement")
-        fdim = mesh.topology.dim - 1
-        tip_dofs = fem.locate_dofs_topological(
-            self.u_space, fdim, mesh_data.facet_tags.find(TIP_TOP)
-        )
+        fdim = tdim - 1
+        if is_shell:  # the tip region's mid-surface moves as rigidly as its upper face
+            tip_dofs = fem.locate_dofs_topological(
+                self.u_space, tdim, mesh_data.cell_tags.find(TIP)
+            )
+        else:
+            tip_dofs = fem.locate_dofs_topological(
+                self.u_space, fdim, mesh_data.facet_tags.find(TIP_TOP)
+            )
         bs = self.u_space.dofmap.index_map_bs
         n_owned_blocks = self.u_space.dofmap.index_map.size_local
         self._tip_blocks = tip_dofs[tip_dofs < n_owned_blocks]
@@ -397,8 +463,17 @@ class ActuatorModel:
         # Flank strains: mean equivalent Green-Lagrange strain on x < x_mid and x > x_mid.
         X = ufl.SpatialCoordinate(mesh)
         u_ufl = pb.u_ufl
-        F = ufl.Identity(3) + ufl.grad(u_ufl)
-        E = 0.5 * (F.T * F - ufl.Identity(3))
+        if is_shell:  # the mid-surface's: membrane strain, thickness strain along the normal
+            P = ufl.Identity(3) - ufl.outer(pb.cell_normal, pb.cell_normal)
+            F_s = P + ufl.grad(u_ufl)
+            alpha = pb.thickness_stretch_ufl
+            E = 0.5 * (F_s.T * F_s - P + (alpha**2 - 1) * ufl.outer(pb.cell_normal, pb.cell_normal))
+            # the faces' deformation gradients, where a bent shell is most compressed
+            faces = [pb.deformation_gradient(zeta) for zeta in (-0.5 * g.t, 0.5 * g.t)]
+        else:
+            F = ufl.Identity(3) + ufl.grad(u_ufl)
+            E = 0.5 * (F.T * F - ufl.Identity(3))
+            faces = [F]
         E_dev = E - ufl.tr(E) / 3 * ufl.Identity(3)
         eq = ufl.sqrt(2.0 / 3.0 * ufl.inner(E_dev, E_dev) + 1e-30)
         x_mid = 0.5 * settings.geometry.s
@@ -416,20 +491,20 @@ class ActuatorModel:
         # whose smallest eigenvalue is lambda_min^2. Left out: the tip disc, and the cells with
         # a vertex on the clamp (the clamped face's edges are corners of the domain, where the
         # strain is singular and grows with refinement).
-        corners = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
-        edges = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+        corners = np.vstack([np.zeros(tdim), np.eye(tdim)])
+        edges = [(a, b) for a in range(tdim + 1) for b in range(a + 1, tdim + 1)]
         points = np.vstack([corners, [(corners[a] + corners[b]) / 2 for a, b in edges]])
-        n_owned_cells = mesh.topology.index_map(3).size_local
+        n_owned_cells = mesh.topology.index_map(tdim).size_local
         shell = mesh_data.cell_tags.find(SHELL)
         mesh.topology.create_connectivity(fdim, 0)
-        mesh.topology.create_connectivity(0, 3)
+        mesh.topology.create_connectivity(0, tdim)
         clamp_vertices = dmesh.compute_incident_entities(
             mesh.topology, mesh_data.facet_tags.find(CLAMP), fdim, 0
         )
-        at_clamp = dmesh.compute_incident_entities(mesh.topology, clamp_vertices, 0, 3)
+        at_clamp = dmesh.compute_incident_entities(mesh.topology, clamp_vertices, 0, tdim)
         shell = np.setdiff1d(shell[shell < n_owned_cells], at_clamp)
         self._shell_cells = shell.astype(np.int32)
-        self._cauchy_green = fem.Expression(F.T * F, points, comm=comm)
+        self._cauchy_green = [fem.Expression(Fk.T * Fk, points, comm=comm) for Fk in faces]
         self._stretch_X = fem.Expression(X, points, comm=comm).eval(mesh, self._shell_cells)
         self._frames: list[np.ndarray] = []
         self._p1 = None
@@ -489,50 +564,116 @@ class ActuatorModel:
         configuration. A neo-Hookean surface compressed in plane strain creases at
         lambda = :data:`CREASE_STRETCH`.
         """
-        C = self._cauchy_green.eval(self.mesh, self._shell_cells).reshape(-1, 3, 3)
         local = (np.inf, np.zeros(3))
-        if len(C):
-            lam2 = np.linalg.eigvalsh(C)[:, 0]
-            i = int(np.argmin(lam2))
-            local = (math.sqrt(max(lam2[i], 0.0)), self._stretch_X.reshape(-1, 3)[i].copy())
+        X = self._stretch_X.reshape(-1, 3)
+        for expression in self._cauchy_green:  # the shell: both faces
+            C = expression.eval(self.mesh, self._shell_cells).reshape(-1, 3, 3)
+            if len(C):
+                lam2 = np.linalg.eigvalsh(C)[:, 0]
+                i = int(np.argmin(lam2))
+                if math.sqrt(max(lam2[i], 0.0)) < local[0]:
+                    local = (math.sqrt(max(lam2[i], 0.0)), X[i].copy())
         best = min(self.comm.allgather(local), key=lambda v: v[0])
         return best[0], best[1]
 
+    def _vertex_fields(self, *functions) -> list[np.ndarray] | None:
+        """Owned P1 vertex values of P1 Functions, gathered in global order on rank 0."""
+        imap = self._p1.dofmap.index_map
+        n = imap.size_local
+        glob = imap.local_to_global(np.arange(n, dtype=np.int32))
+        parts = self.comm.gather([glob] + [f.x.array.reshape(-1, 3)[:n] for f in functions], 0)
+        if self.comm.rank != 0:
+            return None
+        out = [np.zeros((imap.size_global, 3)) for _ in functions]
+        for glob_k, *values in parts:
+            for o, v in zip(out, values, strict=True):
+                o[glob_k] = v
+        return out
+
     def store_frame(self) -> None:
-        """Keep the vertex displacement of this state (rank 0 gathers) for pictures."""
+        """Keep the vertex displacement of this state (rank 0 gathers) for pictures.
+
+        The shell is drawn as the solid it stands for: its faces X +- t/2 N move to
+        x +- t/2 d (u -+ t/2 (d - N)), the prisms between them cut into tetrahedra
+        (:meth:`frame_mesh`).
+        """
         if self._p1 is None:
             self._p1 = fem.functionspace(self.mesh, ("Lagrange", 1, (3,)))
             self._p1_u = fem.Function(self._p1)
+            if self.is_shell:
+                pb = self.problem
+                points = self._p1.element.interpolation_points
+                self._p1_N, self._p1_d = fem.Function(self._p1), fem.Function(self._p1)
+                self._p1_N.interpolate(pb.normal)
+                self._director = fem.Expression(pb.director_ufl, points, comm=self.comm)
         self.sync_displacement()
         self._p1_u.interpolate(self.u)
-        imap = self._p1.dofmap.index_map
-        n = imap.size_local
-        values = self._p1_u.x.array.reshape(-1, 3)[:n]
-        glob = imap.local_to_global(np.arange(n, dtype=np.int32))
-        parts = self.comm.gather((glob, values), root=0)
-        if self.comm.rank == 0:
-            total = imap.size_global
-            out = np.zeros((total, 3))
-            for g, v in parts:
-                out[g] = v
-            self._frames.append(out)
+        if not self.is_shell:
+            values = self._vertex_fields(self._p1_u)
+            if values is not None:
+                self._frames.append(values[0])
+            return
+        self._p1_d.interpolate(self._director)
+        values = self._vertex_fields(self._p1_u, self._p1_d, self._p1_N)
+        if values is not None:
+            u, d, N = values
+            half = 0.5 * self.settings.geometry.t
+            self._frames.append(np.vstack([u - half * (d - N), u + half * (d - N)]))
 
     def frame_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Vertex coordinates and tetrahedra (global P1 numbering) on rank 0."""
+        """Vertex coordinates and tetrahedra (global P1 numbering) on rank 0.
+
+        The shell's: vertices X - t/2 N (0..n-1) and X + t/2 N (n..2n-1); each prism
+        (b0, b1, b2, b0 + n, b1 + n, b2 + n) cut into three tetrahedra, every quadrilateral
+        face's diagonal through its lowest-numbered vertex (so that neighbours agree).
+        """
         imap = self._p1.dofmap.index_map
         n = imap.size_local
         coords = self._p1.tabulate_dof_coordinates()[:n]
         glob = imap.local_to_global(np.arange(n, dtype=np.int32))
-        num_cells = self.mesh.topology.index_map(3).size_local
+        num_cells = self.mesh.topology.index_map(self.mesh.topology.dim).size_local
         cells = self._p1.dofmap.list[:num_cells]
         cells_glob = imap.local_to_global(cells.ravel()).reshape(cells.shape)
         parts = self.comm.gather((glob, coords, cells_glob), root=0)
+        normals = self._vertex_fields(self._p1_N) if self.is_shell else None
         if self.comm.rank != 0:
             return None
         out = np.zeros((imap.size_global, 3))
         for g, c, _ in parts:
             out[g] = c
-        return out, np.concatenate([p[2] for p in parts])
+        cells = np.concatenate([p[2] for p in parts])
+        if not self.is_shell:
+            return out, cells
+        half = 0.5 * self.settings.geometry.t
+        total = imap.size_global
+        return np.vstack([out - half * normals[0], out + half * normals[0]]), prisms_to_tets(
+            cells, total
+        )
+
+
+def prisms_to_tets(triangles: np.ndarray, offset: int) -> np.ndarray:
+    """Tetrahedra of the prisms (b0, b1, b2, b0 + offset, ...) over triangles (conforming).
+
+    Each triangle is rotated to start at its lowest vertex b0; the quadrilateral face opposite
+    b0 is cut along b1-t2 if b1 < b2, else along b2-t1, and the faces through b0 along the
+    diagonals through b0 (Dompierre et al. 1999: neighbours cut a shared face alike).
+    """
+    tri = np.asarray(triangles, dtype=np.int64)
+    first = np.argmin(tri, axis=1)
+    rolled = np.stack([np.roll(t, -k) for t, k in zip(tri, first, strict=True)])
+    b0, b1, b2 = rolled.T
+    t0, t1, t2 = b0 + offset, b1 + offset, b2 + offset
+    low = (b1 < b2)[:, None]
+    first_cut = np.stack([b0, b1, b2, t2], axis=1), np.stack([b0, b1, t2, t1], axis=1)
+    second_cut = np.stack([b0, b1, b2, t1], axis=1), np.stack([b0, t1, b2, t2], axis=1)
+    top = np.stack([b0, t1, t2, t0], axis=1)
+    return np.concatenate(
+        [
+            np.where(low, first_cut[0], second_cut[0]),
+            np.where(low, first_cut[1], second_cut[1]),
+            top,
+        ]
+    )
 
 
 DEVICE_CODES = {"volume": 0, "pressure": 1, "gas": 2, "arclength": 3}

@@ -31,13 +31,13 @@ def owned_dof_coordinates(problem) -> tuple[np.ndarray, np.ndarray]:
     """Coordinates (n, 3) and kind of each owned entry of the problem's state array.
 
     kind = 3 i + c: component c of sub-field i (0: displacement, 1: the mixed formulation's
-    solid pressure).
+    solid pressure or the shell's director rotation).
     """
     space = problem.space
     n_owned = problem.system.n_owned
     coords = np.full((n_owned, 3), np.nan)
     kind = np.full(n_owned, -1, dtype=np.int64)
-    if problem.formulation.kind == "mixed":
+    if problem.formulation.kind == "mixed":  # (the shell's too: u, theta)
         subs = [space.sub(i).collapse() for i in range(space.num_sub_spaces)]
     else:
         n_local = space.dofmap.index_map.size_local + space.dofmap.index_map.num_ghosts
@@ -78,8 +78,9 @@ class MirrorMap:
         image = x_f.copy()
         image[:, 1] = np.abs(image[:, 1])
         self._from_half = self._match(x_h, k_h, image, k_f, "full", "half")
-        # The odd entries: u_y on y < 0 changes sign under the mirror.
-        self._sign = np.where((k_f == 1) & (x_f[:, 1] < -self._tol), -1.0, 1.0)
+        # The odd entries (u_y; the shell's theta_1) on y < 0 change sign under the mirror.
+        odd = np.isin(k_f, full.mirror_odd_kinds)
+        self._sign = np.where(odd & (x_f[:, 1] < -self._tol), -1.0, 1.0)
         # half <- full: each half dof reads the full dof at the same place
         self._from_full = self._match(x_f, k_f, x_h, k_h, "half", "full")
 

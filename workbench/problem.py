@@ -42,16 +42,19 @@ class Formulation:
     """Discretisation choices.
 
     Attributes:
-        kind: ``"displacement"`` (P_k displacement) or ``"mixed"`` (u-p_s).
+        kind: ``"displacement"`` (P_k displacement), ``"mixed"`` (u-p_s) or ``"shell"`` (the
+            mid-surface model of :mod:`workbench.shell`, P2).
         degree: Displacement degree k (1 or 2).
         pressure_element: Solid pressure p_s of the mixed formulation: ``"P1"`` (continuous
             P_{k-1}, Taylor-Hood) or ``"P0"`` (one constant per cell, P2-P0: every cell's mean
             J is constrained). Measured on the dome (README, "Convergence of the inflation"):
             P2-P0 is too soft on thin shells (28 % on one layer, 6 % on two), since one
             constant per cell cannot follow p_s through the thickness in bending.
-        quadrature_degree: Volume quadrature degree (default 2k - 1 mixed, 2k displacement); the
-            automatic degree of J^(-2/3) on curved cells explodes, so it is always explicit.
+        quadrature_degree: Volume quadrature degree (default 2k - 1 mixed, 2k displacement; the
+            shell's in-plane degree, default 4); the automatic degree of J^(-2/3) on curved
+            cells explodes, so it is always explicit.
         surface_quadrature_degree: Quadrature on the wetted surface (default 2k + 2).
+        thickness_points: The shell's Gauss points through the thickness.
     """
 
     kind: str = "mixed"
@@ -59,10 +62,14 @@ class Formulation:
     pressure_element: str = "P1"
     quadrature_degree: int | None = None
     surface_quadrature_degree: int | None = None
+    thickness_points: int = 2
 
     def __post_init__(self):
-        check_choice("formulation.kind", self.kind, ("displacement", "mixed"))
+        check_choice("formulation.kind", self.kind, ("displacement", "mixed", "shell"))
         check_choice("formulation.degree", self.degree, (1, 2))
+        check_choice("formulation.thickness_points", self.thickness_points, (1, 2, 3, 4, 5))
+        if self.kind == "shell" and self.degree != 2:
+            raise SettingsError("formulation.degree must be 2 for kind = 'shell' (P2)")
         check_choice("formulation.pressure_element", self.pressure_element, ("P1", "P0"))
         if self.kind == "mixed" and self.degree < 2:
             raise SettingsError(
@@ -80,6 +87,7 @@ class Formulation:
                 "pressure_element",
                 "quadrature_degree",
                 "surface_quadrature_degree",
+                "thickness_points",
             ],
         )
         return cls(**d)
@@ -110,6 +118,8 @@ class ResidualContext:
         d_energy: dPi_s/du . test (UFL form, before the extra term is added).
         dx: The volume measure with the formulation's quadrature degree.
         material: The material on the mesh (moduli as Constants, region stiffness applied).
+        thickness: The shell's thickness (a Constant; None for a solid): ``dx`` is then an
+            area measure, and the state's components 3, 4 are the director's rotation.
     """
 
     space: object
@@ -119,6 +129,7 @@ class ResidualContext:
     d_energy: object
     dx: object
     material: object
+    thickness: object = None
 
 
 class CavityProblem:
@@ -147,6 +158,10 @@ class CavityProblem:
             function that is added to dPi_s/du . v before the Jacobian is derived (inertia and
             damping of :mod:`workbench.dynamics`). None (default): forms and cost unchanged.
     """
+
+    mirror_odd_kinds = (1,)
+    """State entries (3 x sub-field + component, :func:`workbench.mirror.owned_dof_coordinates`)
+    that change sign under the mirror y -> -y: u_y."""
 
     def __init__(
         self,
@@ -191,6 +206,61 @@ class CavityProblem:
         self.control = control
         self.wall_volume = float(wall_volume)
         self.symmetry_factor = float(symmetry_factor)
+        self.pressure = fem.Constant(mesh, 0.0)
+        energy, volume, d_energy, d_volume, jacobian = self._discretise(
+            facet_tags, wetted_tags, extra_residual
+        )
+
+        jit = jit_options or DEFAULT_JIT_OPTIONS
+        self._energy = fem.form(energy, jit_options=jit)
+        self._volume = fem.form(volume, jit_options=jit)
+        self._d_energy = fem.form(d_energy, jit_options=jit)
+        self._d_volume = fem.form(d_volume, jit_options=jit)
+        self._jacobian = fem.form(jacobian, jit_options=jit)
+
+        fdim = mesh.topology.dim - 1
+        mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+        self.bcs = []
+        for tag, components in dirichlet:
+            facets = facet_tags.find(int(tag))
+            for c in components:
+                sub = self._component_space(c)
+                dofs = fem.locate_dofs_topological(sub, fdim, facets)
+                self.bcs.append(fem.dirichletbc(PETSc.ScalarType(0.0), dofs, sub))
+
+        # Absolute residual floor (N): a guess that is already close must not be asked for a
+        # relative decrease below round-off. Scale: mu L^2, L the size of the body.
+        coords = mesh.geometry.x
+        extent = np.array(
+            [
+                comm.allreduce(coords[:, i].max(), op=MPI.MAX)
+                - comm.allreduce(coords[:, i].min(), op=MPI.MIN)
+                for i in range(mesh.geometry.dim)
+            ]
+        )
+        mu = float(self._base_material.mu.value)
+        defaults = {"snes_atol": 1e-11 * mu * float(np.max(extent)) ** 2}
+        self.system = BorderedSystem(
+            comm, self.space, self._jacobian, self.bcs, name, {**defaults, **(snes_options or {})}
+        )
+        self.system.update_state = self._update_state
+        self.system.evaluate_residual = self._evaluate_residual
+        self.system.evaluate_jacobian = self._evaluate_jacobian
+        self._b = fem_petsc.create_vector(self.space)
+        self._dv = fem_petsc.create_vector(self.space)
+        self._cache_key = None
+        self._cache: tuple[np.ndarray, np.ndarray, float] | None = None
+        n = self.system.n_owned
+        self._x_seen = np.full(n + (1 if self.system.owns_multiplier else 0), np.nan)
+
+    def _discretise(self, facet_tags, wetted_tags, extra_residual):
+        """The space, state and forms of the solid: (Pi_s, V, dPi_s, dV, Jacobian) in UFL.
+
+        Sets ``space``, ``state``, ``u_ufl`` and ``displacement_dofs_owned``. A model with other
+        unknowns (:class:`workbench.shell.ShellCavityProblem`) overrides this and
+        :meth:`_component_space`.
+        """
+        mesh = self.mesh
         fm = self.formulation
         gdim = mesh.geometry.dim
         cell = mesh.basix_cell()
@@ -219,7 +289,7 @@ class CavityProblem:
         else:
             u, solid_pressure = self.state, None
         self.u_ufl = u
-        self.pressure = fem.Constant(mesh, 0.0)
+        self._displacement_space = displacement_space
         v = ufl.TestFunction(space)
         dw = ufl.TrialFunction(space)
 
@@ -252,48 +322,11 @@ class CavityProblem:
             )
         d_volume = ufl.derivative(volume, self.state, v)
         jacobian = ufl.derivative(d_energy - self.pressure * d_volume, self.state, dw)
+        return energy, volume, d_energy, d_volume, jacobian
 
-        jit = jit_options or DEFAULT_JIT_OPTIONS
-        self._energy = fem.form(energy, jit_options=jit)
-        self._volume = fem.form(volume, jit_options=jit)
-        self._d_energy = fem.form(d_energy, jit_options=jit)
-        self._d_volume = fem.form(d_volume, jit_options=jit)
-        self._jacobian = fem.form(jacobian, jit_options=jit)
-
-        fdim = mesh.topology.dim - 1
-        mesh.topology.create_connectivity(fdim, mesh.topology.dim)
-        self.bcs = []
-        for tag, components in dirichlet:
-            facets = facet_tags.find(int(tag))
-            for c in components:
-                sub = displacement_space.sub(c)
-                dofs = fem.locate_dofs_topological(sub, fdim, facets)
-                self.bcs.append(fem.dirichletbc(PETSc.ScalarType(0.0), dofs, sub))
-
-        # Absolute residual floor (N): a guess that is already close must not be asked for a
-        # relative decrease below round-off. Scale: mu L^2, L the size of the body.
-        coords = mesh.geometry.x
-        extent = np.array(
-            [
-                comm.allreduce(coords[:, i].max(), op=MPI.MAX)
-                - comm.allreduce(coords[:, i].min(), op=MPI.MIN)
-                for i in range(gdim)
-            ]
-        )
-        mu = float(self._base_material.mu.value)
-        defaults = {"snes_atol": 1e-11 * mu * float(np.max(extent)) ** 2}
-        self.system = BorderedSystem(
-            comm, space, self._jacobian, self.bcs, name, {**defaults, **(snes_options or {})}
-        )
-        self.system.update_state = self._update_state
-        self.system.evaluate_residual = self._evaluate_residual
-        self.system.evaluate_jacobian = self._evaluate_jacobian
-        self._b = fem_petsc.create_vector(space)
-        self._dv = fem_petsc.create_vector(space)
-        self._cache_key = None
-        self._cache: tuple[np.ndarray, np.ndarray, float] | None = None
-        n = self.system.n_owned
-        self._x_seen = np.full(n + (1 if self.system.owns_multiplier else 0), np.nan)
+    def _component_space(self, component: int):
+        """The subspace of a Dirichlet component (0, 1, 2: the displacement's)."""
+        return self._displacement_space.sub(component)
 
     # -- state ------------------------------------------------------------------------------
 

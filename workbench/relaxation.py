@@ -121,7 +121,8 @@ class RelaxationTerm:
 
     D is the metric of the flow (``metric``): ``"stiffness"``, the initial shear stiffness
     a(w, v) = integral of 2 mu dev eps(w) : dev eps(v) dX (the region stiffness included; sigma is
-    dimensionless, as a stiffness-proportional Rayleigh damping beta K_0 would be),
+    dimensionless, as a stiffness-proportional Rayleigh damping beta K_0 would be; a shell's
+    is per unit area, x t, with mu t theta . theta' on its director rotation),
     ``"elastic"``, the same plus the bulk part kappa div w div v (the whole initial stiffness), or
     ``"mass"``, the unit-density mass matrix integral of w . v dX (sigma in MPa/mm^2). In the
     stiffness metric a stiff region (the tip disc) and a soft flank move on the same pseudo-time
@@ -146,11 +147,20 @@ class RelaxationTerm:
 
         w = displacement(ctx.state) - displacement(self.start)
         v = displacement(ctx.test)
+        t = ctx.thickness  # a shell: per unit area, and the director's rotation (3, 4)
+
+        def rotation(e):
+            return ufl.as_vector([e[3], e[4]])
+
         if self.metric == "mass":
             degree = 2 * space.ufl_element().embedded_superdegree
             dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
             # sigma M (u - u_k) . v  (unit density: M_ij = integral of phi_i . phi_j dX)
-            return self.shift * ufl.dot(w, v) * dxm
+            if t is None:
+                return self.shift * ufl.dot(w, v) * dxm
+            # shell: t (w . v + t^2/12 theta . theta'), the rotary inertia of the section
+            wr, vr = rotation(ctx.state) - rotation(self.start), rotation(ctx.test)
+            return self.shift * t * (ufl.dot(w, v) + t**2 / 12 * ufl.dot(wr, vr)) * dxm
 
         def dev_strain(z):
             e = ufl.sym(ufl.grad(z))
@@ -163,6 +173,9 @@ class RelaxationTerm:
             # ... or the whole initial elastic stiffness: + kappa div w div v, so that the
             # flow cannot move along volume-changing modes the solid pressure leaves free.
             a = a + ctx.material.kappa * ufl.div(w) * ufl.div(v)
+        if t is not None:  # shell: t (membrane part + mu theta . theta', a shear stiffness)
+            wr, vr = rotation(ctx.state) - rotation(self.start), rotation(ctx.test)
+            a = t * (a + mu * ufl.dot(wr, vr))
         return self.shift * a * ctx.dx
 
 

@@ -1,0 +1,225 @@
+"""The mid-surface shell (workbench/shell.py) against exact solutions and the solid model.
+
+- Membrane: the octant of a thin sphere (R = 1, t = 0.05, mu = 1) inflated under volume control
+  through its pressure maximum, against the exact incompressible thick-sphere pressure with inner
+  and outer radii R -+ t/2. The shell theory's own error is O((t/R)^2): measured 1.3e-3 at
+  t/R = 0.05 (5.1e-3 at 0.1, 2.2e-4 at 0.02), the same at h = 0.15 and 0.075.
+- Bending: a clamped circular plate (a = 1, t = 0.01) under a small volume change, against
+  Kirchhoff's p = 64 D w0 / a^4 with D = mu t^3 / 3 (incompressible); measured +5.1 % at
+  h = 0.2 and +0.79 % at h = 0.1 (+0.04 % at h = 0.05; the shear correction is 1e-4).
+- The reference dome inflated to V - V0 = 40 mm^3 (mesh 0.5) against the converged solid
+  (P2-P1, mesh 0.35, two layers; benchmarks/results/thickness.json): max |dp| measured
+  0.15 mbar = 2.1 % of the largest pressure, at every mesh 0.5 / 0.35 / 0.25.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import gmsh
+import numpy as np
+import pytest
+
+from geometry import CLAMP, SYMMETRY, TIP
+from geometry.dome import _remove_orphans
+from geometry.midsurface import build_midsurface_mesh
+from workbench.actuator import ActuatorSettings, prisms_to_tets
+from workbench.cavity import VolumeControl
+from workbench.commands.run import load_scene
+from workbench.config import SettingsError
+from workbench.exact import thick_sphere_pressure
+from workbench.materials import NeoHookean
+from workbench.mesh_io import dolfinx_mesh_from_gmsh
+from workbench.shell import ShellCavityProblem
+from workbench.stepping import PathFollower, StepSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "studies" / "scenes" / "eccentric_dome.toml"
+
+
+def _surface_mesh(comm, build):
+    """Mesh a surface on rank 0: cells tagged 1 (stiffness factor 1: the dome's forms)."""
+
+    def run():
+        build()
+        gmsh.model.mesh.generate(2)
+        gmsh.model.mesh.setOrder(2)
+        return {}
+
+    return dolfinx_mesh_from_gmsh(comm, run)[0]
+
+
+def _octant(radius: float, size: float):
+    occ = gmsh.model.occ
+    gmsh.model.add("octant")
+    vol = occ.addSphere(0, 0, 0, radius, angle1=0.0, angle2=math.pi / 2, angle3=math.pi / 2)
+    occ.synchronize()
+    faces = [f for _, f in gmsh.model.getBoundary([(3, vol)], oriented=False)]
+    curved = [f for f in faces if min(abs(c) for c in occ.getCenterOfMass(2, f)) > 1e-3]
+    _remove_orphans(2, curved)
+    planes = {11: [], 12: [], 13: []}  # x = 0, y = 0, z = 0
+    for _, c in gmsh.model.getEntities(1):
+        lo, hi = gmsh.model.getParametrizationBounds(1, c)
+        pts = np.reshape(gmsh.model.getValue(1, c, list(np.linspace(lo[0], hi[0], 5))), (-1, 3))
+        for k in range(3):
+            if np.all(np.abs(pts[:, k]) < 1e-9):
+                planes[11 + k].append(c)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+    gmsh.model.addPhysicalGroup(2, curved, 1)
+    for tag, curves in planes.items():
+        gmsh.model.addPhysicalGroup(1, curves, tag)
+
+
+def _disc(radius: float, size: float):
+    gmsh.model.add("disc")
+    s = gmsh.model.occ.addDisk(0, 0, 0, radius, radius)
+    gmsh.model.occ.synchronize()
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", size)
+    gmsh.model.addPhysicalGroup(2, [s], 1)
+    gmsh.model.addPhysicalGroup(1, [c for _, c in gmsh.model.getEntities(1)], 2)
+
+
+def _shell(comm, mesh, dirichlet, thickness, orientation, **kwargs):
+    md = mesh
+    return ShellCavityProblem(
+        comm,
+        md.mesh,
+        md.facet_tags,
+        NeoHookean(mu=1.0, kappa=1000.0, split="none"),
+        thickness,
+        orientation,
+        dirichlet,
+        VolumeControl(0.0),
+        cell_tags=md.cell_tags,
+        region_stiffness={1: 1.0},
+        **kwargs,
+    )
+
+
+@pytest.mark.mpi
+def test_a_thin_sphere_inflates_as_the_exact_thick_sphere(comm):
+    R, t = 1.0, 0.05
+    A, B = R - t / 2, R + t / 2
+    mesh = _surface_mesh(comm, lambda: _octant(R, 0.15))
+    # symmetry planes: the normal displacement and (the exact solution has none) the rotation
+    planes = [(11, [0, 3, 4]), (12, [1, 3, 4]), (13, [2, 3, 4])]
+    v0 = 4.0 / 3.0 * math.pi * A**3
+    pb = _shell(
+        comm,
+        mesh,
+        planes,
+        t,
+        lambda X: X,
+        frame_axis=(1.0, 1.0, -1.0),  # never parallel to the octant's normals
+        symmetry_factor=8.0,
+        rest_volume=v0,
+        name="shell_sphere",
+    )
+    assert pb.cavity_volume() == pytest.approx(v0, rel=1e-12)
+    errors, pressures = [], []
+    for stretch in np.linspace(1.1, 2.0, 10):  # the pressure maximum is at l_a ~ 1.4
+        pb.control.target = v0 * stretch**3
+        assert pb.solve().converged
+        exact = thick_sphere_pressure(pb.cavity_volume(), A, B, 1.0)
+        pressures.append(pb.cavity_pressure())
+        errors.append(abs(pb.cavity_pressure() / exact - 1.0))
+    assert 0 < int(np.argmax(pressures)) < len(pressures) - 1  # through the maximum
+    assert max(errors) < 2e-3  # measured 1.3e-3 (the O((t/R)^2) theory error)
+
+
+def test_a_clamped_plate_bends_as_kirchhoffs(comm):
+    a, t, mu = 1.0, 0.01, 1.0
+    rel = []
+    for size in (0.2, 0.1):
+        mesh = _surface_mesh(comm, lambda size=size: _disc(a, size))
+        pb = _shell(
+            comm, mesh, [(2, [0, 1, 2, 3, 4])], t, lambda X: np.tile([0.0, 0.0, 1.0], (len(X), 1))
+        )
+        dv = 1e-6
+        pb.control.target = pb.cavity_volume() + dv
+        assert pb.solve().converged
+        # w = w0 (1 - r^2/a^2)^2: V = pi a^2 w0 / 3, p = 64 D w0 / a^4, D = mu t^3 / 3
+        kirchhoff = 64.0 * (mu * t**3 / 3.0) * (3.0 * dv / (math.pi * a**2)) / a**4
+        rel.append(pb.cavity_pressure() / kirchhoff - 1.0)
+    assert 0.0 < rel[1] < 0.012  # measured +0.79 % (shear locking, O(h^2) at h / t = 10)
+    assert rel[1] < rel[0] / 4  # measured +5.1 % -> +0.79 %
+
+
+def test_the_dome_inflates_as_the_converged_solid(comm):
+    settings = ActuatorSettings.from_scene(
+        load_scene(SCENE, ["mesh.size=0.5", "model.formulation=shell"])
+    )
+    g = settings.geometry
+    md, info = build_midsurface_mesh(comm, g, settings.mesh, "half")
+    pb = ShellCavityProblem(
+        comm,
+        md.mesh,
+        md.facet_tags,
+        settings.material,
+        g.t,
+        lambda X: np.array([g.s, 0.0, 10.0 * g.h]) - X,
+        [(CLAMP, [0, 1, 2, 3, 4]), (SYMMETRY, [1, 3])],
+        VolumeControl(0.0),
+        rest_volume=info["derived"]["cavity_volume"],
+        symmetry_factor=2.0,
+        cell_tags=md.cell_tags,
+        region_stiffness={TIP: settings.tip_stiffness},
+        name="shell_dome",
+    )
+    v0 = pb.cavity_volume()
+    assert v0 == pytest.approx(info["derived"]["cavity_volume"], rel=1e-12)
+    pb.control.target = v0
+    samples = v0 + 40.0 * np.arange(1, 41) / 40
+    pressure = {}
+
+    def on_point(problem, point):
+        if point.requested:
+            pressure[point.control] = 1e4 * point.pressure
+
+    path = PathFollower(
+        pb, StepSettings(jump_guard=3.0, jump_floor=0.25), on_point=on_point, show_progress=False
+    ).follow(samples, first_step=0.5)
+    assert path.status == "complete"
+    rows = json.loads((ROOT / "benchmarks/results/thickness.json").read_text())["rows"]
+    solid = next(r for r in rows if r["label"] == "P2-P1 h0.35 L2")
+    p_solid = np.array(solid["pressure_mbar"])
+    p_shell = np.array([pressure[v] for v in samples])
+    assert np.abs(p_shell - p_solid).max() < 0.03 * p_solid.max()  # measured 2.1 %
+    assert p_shell[1] == pytest.approx(p_solid[1], rel=0.02)  # the first bump: -0.7 %
+
+
+def test_prisms_cut_into_conforming_tetrahedra():
+    # two triangles sharing the edge (1, 2), numbered so that both cut cases occur
+    tri = np.array([[0, 1, 2], [3, 2, 1]])
+    n = 4
+    tets = prisms_to_tets(tri, n)
+    assert tets.shape == (6, 4)
+    X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
+    pts = np.vstack([X, X + [0, 0, 1]])
+    e = pts[tets[:, 1:]] - pts[tets[:, :1]]
+    assert np.abs(np.linalg.det(e)).sum() / 6 == pytest.approx(1.0)  # two unit half-prisms
+    faces = {}
+    for tet in tets:
+        for k in range(4):
+            f = tuple(sorted(np.delete(tet, k)))
+            faces[f] = faces.get(f, 0) + 1
+    # the shared quadrilateral (1, 2, 6, 5) is cut alike from both sides: 2 faces seen twice,
+    # and each prism's own internal faces twice; no face three times
+    assert max(faces.values()) == 2
+    assert sum(1 for v in faces.values() if v == 2) == 2 + 2 * 2
+
+
+@pytest.mark.parametrize(
+    "override, name",
+    [
+        ("geometry.profile=tangent_torus", "geometry.profile"),
+        ("mesh.layers=2", "mesh.layers"),
+        ("geometry.pillar=soft", "geometry.pillar"),
+        ("model.thickness_points=7", "thickness_points"),
+    ],
+)
+def test_a_shell_scene_outside_what_the_shell_offers_is_rejected(override, name):
+    with pytest.raises(SettingsError, match=name):
+        ActuatorSettings.from_scene(load_scene(SCENE, ["model.formulation=shell", override]))
