@@ -45,10 +45,11 @@ FIDELITIES = [
     # snap-through is 26.68 mbar (-0.14 %), but Newton fails at V - V0 = 217.4 mm^3 on the
     # everted branch (dV/dp still > 0: a solver failure, not a fold), so the cycle stops.
     ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
-    # the mid-surface shell (workbench/shell.py), 2 Gauss points through the thickness
+    # the mid-surface shell (workbench/shell.py); Z: Gauss points through the thickness (3)
+    ("shell h0.5 Z2", ["mesh.size=0.5", "model.formulation=shell", "model.thickness_points=2"]),
     ("shell h0.5", ["mesh.size=0.5", "model.formulation=shell"]),
-    ("shell h0.5 Z3", ["mesh.size=0.5", "model.formulation=shell", "model.thickness_points=3"]),
     ("shell h0.5 Z4", ["mesh.size=0.5", "model.formulation=shell", "model.thickness_points=4"]),
+    ("shell h0.35 Z2", ["mesh.size=0.35", "model.formulation=shell", "model.thickness_points=2"]),
     ("shell h0.35", ["mesh.size=0.35", "model.formulation=shell"]),
     ("shell h0.25", ["mesh.size=0.25", "model.formulation=shell"]),
     ("P2-P1 h0.25 L1", ["mesh.size=0.25"]),

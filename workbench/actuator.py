@@ -4,7 +4,10 @@ Procedure (``workbench run studies/scenes/eccentric_dome.toml --out DIR``):
 
 1. Mesh the dome (:mod:`geometry`), full or half (mirror plane y = 0) model; clamp the base
    ring, u_y = 0 on the mirror plane; the tip disc is ``tip_stiffness`` times stiffer (the pillar
-   glued on it).
+   glued on it). ``model.formulation = "shell"``: its mid-surface instead
+   (:mod:`geometry.midsurface`, :class:`workbench.shell.ShellCavityProblem`; the clamp also
+   holds the director, the mirror plane its out-of-plane rotation; the pillar follows the tip
+   region's mid-surface, the compression indicator both faces).
 2. ``loading.method = "device"`` (the default): step each device's cycle under that device
    (:mod:`workbench.device_cycle`): volume control from rest to V - V0 = ``volume_change`` and
    back, then pressure and gas control if asked; where the device loses its branch (a limit
@@ -104,7 +107,8 @@ class ActuatorSettings:
         geometry: Dome parameters (``[geometry]``).
         mesh: Mesh options (``[mesh]``).
         variant: ``"half"`` (mirror plane y = 0) or ``"full"``.
-        formulation: Discretisation (``[model] formulation, degree``).
+        formulation: Discretisation (``[model] formulation, degree, thickness_points``):
+            the solid (``"mixed"``, ``"displacement"``) or the mid-surface ``"shell"``.
         material: Neo-Hookean solid (``[material]``).
         tip_stiffness: Stiffness factor of the tip disc (glued pillar), 1 = same silicone.
         volume_change: Inflate until V - V0 reaches this (mm^3).
@@ -197,7 +201,7 @@ class ActuatorSettings:
             ),
             degree=model.get("degree", mesh.order),
             pressure_element=model.get("pressure_element", "P1"),
-            thickness_points=model.get("thickness_points", 2),
+            thickness_points=model.get("thickness_points", 3),
         )
         # before any gmsh call
         if formulation.kind == "shell":

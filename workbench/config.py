@@ -41,12 +41,16 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 OPEN_TABLES = ("petsc",)
 """Tables whose keys are free (PETSc options: PETSc itself checks them)."""
+OPTIONAL_SETTINGS = ("model.thickness_points",)
+"""Settings with a default that scene files need not list (``--set`` may add them): a key added
+to the reference scene would change the hash, and so the folder, of every stored sweep point."""
 
 
 def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """Return a copy of ``tree`` with dotted-key ``overrides`` applied; unknown keys are errors.
 
-    Inside an :data:`OPEN_TABLES` table (e.g. ``solver.petsc``) a new key is added instead.
+    Inside an :data:`OPEN_TABLES` table (e.g. ``solver.petsc``) a new key is added instead, and
+    so is an :data:`OPTIONAL_SETTINGS` key a scene file need not list.
     """
     out = copy.deepcopy(dict(tree))
     for dotted, value in overrides.items():
@@ -54,6 +58,8 @@ def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> di
         parts = dotted.split(".")
         for i, part in enumerate(parts):
             leaf_of_open = i == len(parts) - 1 and i > 0 and parts[i - 1] in OPEN_TABLES
+            if dotted in OPTIONAL_SETTINGS and i == len(parts) - 1:
+                leaf_of_open = True
             if isinstance(node, dict) and part not in node and leaf_of_open:
                 node[part] = value
                 break

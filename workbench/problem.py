@@ -62,7 +62,7 @@ class Formulation:
     pressure_element: str = "P1"
     quadrature_degree: int | None = None
     surface_quadrature_degree: int | None = None
-    thickness_points: int = 2
+    thickness_points: int = 3
 
     def __post_init__(self):
         check_choice("formulation.kind", self.kind, ("displacement", "mixed", "shell"))

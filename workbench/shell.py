@@ -130,8 +130,8 @@ class ShellCavityProblem(CavityProblem):
         orientation: Side of the normal N (:func:`director_frame`).
         wetted_side: -1: the air is on the -N side, +1: on the +N side.
         frame_axis: Axis a of the nodal tangent frame (:func:`director_frame`).
-        thickness_points: Gauss points through the thickness (2: the inflation of the
-            reference dome to 40 mm^3 moved by under 2e-3 mbar with 3 or 4).
+        thickness_points: Gauss points through the thickness (the reference dome's cycle
+            moved by 1-3.5 % from 2 to 3, its inflation to 40 mm^3 by < 2e-3 mbar).
         quadrature_degree: In-plane quadrature degree.
         rest_volume: The cavity's volume at rest (mm^3, the whole device): sets the constant
             of the volume (else ``wall_volume``, as for the solid, added to V_mid).
@@ -156,7 +156,7 @@ class ShellCavityProblem(CavityProblem):
         control,
         wetted_side: int = -1,
         frame_axis=(0.0, 1.0, 0.0),
-        thickness_points: int = 2,
+        thickness_points: int = 3,
         quadrature_degree: int = 4,
         rest_volume: float | None = None,
         **kwargs,
@@ -209,13 +209,21 @@ class ShellCavityProblem(CavityProblem):
 
         self.cell_normal = nc
 
+        def stretch(A_psi, A_chi):
+            # 1/det F, as exp(-ln det F): NaN (a rejected iterate) once a fibre turns through
+            # the surface (det F <= 0), as ln J of the solid
+            return ufl.exp(ufl.ln(ufl.det(A_psi)) - ufl.ln(ufl.det(A_chi)))
+
+        # The mid-surface's thickness stretch alpha_0 (the layers stay at zeta d: placing them
+        # at zeta alpha_0 d, without grad alpha_0, moved the cycle's W_in from -4.5 to -8.6 %
+        # of the solid's, measured)
+        alpha_0 = stretch(P + ufl.outer(N, nc), grad_phi + ufl.outer(d, nc))
+
         def maps(zeta):
             # A_Psi = P + zeta grad N + N nc, A_chi = grad phi + zeta grad d + d nc
             A_psi = P + zeta * grad_N + ufl.outer(N, nc)
             A_chi = grad_phi + zeta * grad_d + ufl.outer(d, nc)
-            # alpha = 1/det F, as exp(-ln det F): NaN (a rejected iterate) once a fibre
-            # turns through the surface (det F <= 0), as ln J of the solid
-            return A_psi, A_chi, ufl.exp(ufl.ln(ufl.det(A_psi)) - ufl.ln(ufl.det(A_chi)))
+            return A_psi, A_chi, stretch(A_psi, A_chi)
 
         def deformation_gradient(zeta):
             # F~ = (A_chi + (alpha - 1) d nc) A_Psi^-1, det F~ = 1
@@ -232,7 +240,7 @@ class ShellCavityProblem(CavityProblem):
             F = deformation_gradient(zeta)
             energy_density += weight * 0.5 * mu * (ufl.inner(F, F) - 3.0) * ufl.det(maps(zeta)[0])
         energy = energy_density * dx
-        self.thickness_stretch_ufl = maps(0.0)[2]
+        self.thickness_stretch_ufl = alpha_0
         X = ufl.SpatialCoordinate(mesh)
 
         # Cavity volume. The material between the mid-surface (a material surface) and the
