@@ -383,6 +383,16 @@ class ActuatorModel:
         concave_side = np.array([g.s, 0.0, 10.0 * g.h])  # the shell's normal points up
 
         def cavity_problem(dirichlet_conditions, name, extra=None):
+            common = {
+                "dirichlet": dirichlet_conditions,
+                "control": VolumeControl(target=0.0),
+                "symmetry_factor": factor,
+                "snes_options": settings.petsc,
+                "cell_tags": mesh_data.cell_tags,
+                "region_stiffness": {TIP: settings.tip_stiffness},
+                "name": name,
+                "extra_residual": extra,
+            }
             if is_shell:
                 return ShellCavityProblem(
                     comm,
@@ -391,19 +401,12 @@ class ActuatorModel:
                     settings.material,
                     thickness=g.t,
                     orientation=lambda X: concave_side - X,
-                    dirichlet=dirichlet_conditions,
-                    control=VolumeControl(target=0.0),
                     wetted_side=-1,
                     frame_axis=(0.0, 1.0, 0.0),
                     thickness_points=settings.formulation.thickness_points,
                     quadrature_degree=settings.formulation.quadrature_degree or 4,
                     rest_volume=self.mesh_info["derived"]["cavity_volume"],
-                    symmetry_factor=factor,
-                    snes_options=settings.petsc,
-                    cell_tags=mesh_data.cell_tags,
-                    region_stiffness={TIP: settings.tip_stiffness},
-                    name=name,
-                    extra_residual=extra,
+                    **common,
                 )
             return CavityProblem(
                 comm,
@@ -411,16 +414,9 @@ class ActuatorModel:
                 mesh_data.facet_tags,
                 settings.material,
                 wetted_tags=[WETTED],
-                dirichlet=dirichlet_conditions,
-                control=VolumeControl(target=0.0),
                 formulation=settings.formulation,
                 wall_volume=self.mesh_info["derived"]["rigid_wall_volume_term"] / factor,
-                symmetry_factor=factor,
-                snes_options=settings.petsc,
-                cell_tags=mesh_data.cell_tags,
-                region_stiffness={TIP: settings.tip_stiffness},
-                name=name,
-                extra_residual=extra,
+                **common,
             )
 
         # The device method's snaps relax in pseudo-time: sigma M (u - u_k) (0 otherwise).
