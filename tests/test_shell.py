@@ -19,6 +19,7 @@ from pathlib import Path
 import gmsh
 import numpy as np
 import pytest
+from mpi4py import MPI
 
 from geometry import CLAMP, SYMMETRY, TIP
 from geometry.dome import _remove_orphans
@@ -98,9 +99,8 @@ def _shell(comm, mesh, dirichlet, thickness, orientation, **kwargs):
     )
 
 
-@pytest.mark.mpi
-def test_a_thin_sphere_inflates_as_the_exact_thick_sphere(comm):
-    R, t = 1.0, 0.05
+def _sphere_pressures(comm, R, t, stretches):
+    """The octant's pressures at the inner stretches (volume control), and the exact ones."""
     A, B = R - t / 2, R + t / 2
     mesh = _surface_mesh(comm, lambda: _octant(R, 0.15))
     # symmetry planes: the normal displacement and (the exact solution has none) the rotation
@@ -118,15 +118,24 @@ def test_a_thin_sphere_inflates_as_the_exact_thick_sphere(comm):
         name="shell_sphere",
     )
     assert pb.cavity_volume() == pytest.approx(v0, rel=1e-12)
-    errors, pressures = [], []
-    for stretch in np.linspace(1.1, 2.0, 10):  # the pressure maximum is at l_a ~ 1.4
+    pressures, exact = [], []
+    for stretch in stretches:
         pb.control.target = v0 * stretch**3
         assert pb.solve().converged
-        exact = thick_sphere_pressure(pb.cavity_volume(), A, B, 1.0)
+        exact.append(thick_sphere_pressure(pb.cavity_volume(), A, B, 1.0))
         pressures.append(pb.cavity_pressure())
-        errors.append(abs(pb.cavity_pressure() / exact - 1.0))
+    return np.array(pressures), np.array(exact)
+
+
+@pytest.mark.mpi
+def test_a_thin_sphere_inflates_as_the_exact_thick_sphere(comm):
+    stretches = np.linspace(1.1, 2.0, 10)  # the pressure maximum is at l_a ~ 1.4
+    pressures, exact = _sphere_pressures(comm, 1.0, 0.05, stretches)
     assert 0 < int(np.argmax(pressures)) < len(pressures) - 1  # through the maximum
-    assert max(errors) < 2e-3  # measured 1.3e-3 (the O((t/R)^2) theory error)
+    assert np.abs(pressures / exact - 1.0).max() < 2e-3  # measured 1.3e-3 (the theory's)
+    if comm.size > 1:  # the same mesh on one rank: the same pressures to solver tolerance
+        alone, _ = _sphere_pressures(MPI.COMM_SELF, 1.0, 0.05, stretches)
+        assert np.abs(alone / pressures - 1.0).max() < 1e-8
 
 
 def test_a_clamped_plate_bends_as_kirchhoffs(comm):
