@@ -571,8 +571,9 @@ class ActuatorModel:
             if len(C):
                 lam2 = np.linalg.eigvalsh(C)[:, 0]
                 i = int(np.argmin(lam2))
-                if math.sqrt(max(lam2[i], 0.0)) < local[0]:
-                    local = (math.sqrt(max(lam2[i], 0.0)), X[i].copy())
+                stretch = math.sqrt(max(lam2[i], 0.0))
+                if stretch < local[0]:
+                    local = (stretch, X[i].copy())
         best = min(self.comm.allgather(local), key=lambda v: v[0])
         return best[0], best[1]
 
@@ -614,11 +615,12 @@ class ActuatorModel:
                 self._frames.append(values[0])
             return
         self._p1_d.interpolate(self._director)
-        values = self._vertex_fields(self._p1_u, self._p1_d, self._p1_N)
+        self._p1_d.x.array[:] -= self._p1_N.x.array  # d - N
+        values = self._vertex_fields(self._p1_u, self._p1_d)
         if values is not None:
-            u, d, N = values
+            u, turn = values
             half = 0.5 * self.settings.geometry.t
-            self._frames.append(np.vstack([u - half * (d - N), u + half * (d - N)]))
+            self._frames.append(np.vstack([u - half * turn, u + half * turn]))
 
     def frame_mesh(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Vertex coordinates and tetrahedra (global P1 numbering) on rank 0.

@@ -37,7 +37,7 @@ def owned_dof_coordinates(problem) -> tuple[np.ndarray, np.ndarray]:
     n_owned = problem.system.n_owned
     coords = np.full((n_owned, 3), np.nan)
     kind = np.full(n_owned, -1, dtype=np.int64)
-    if problem.formulation.kind == "mixed":  # (the shell's too: u, theta)
+    if space.num_sub_spaces:  # a mixed space: (u, p_s) of the solid, (u, theta) of the shell
         subs = [space.sub(i).collapse() for i in range(space.num_sub_spaces)]
     else:
         n_local = space.dofmap.index_map.size_local + space.dofmap.index_map.num_ghosts

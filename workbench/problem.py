@@ -290,8 +290,6 @@ class CavityProblem:
             u, solid_pressure = self.state, None
         self.u_ufl = u
         self._displacement_space = displacement_space
-        v = ufl.TestFunction(space)
-        dw = ufl.TrialFunction(space)
 
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": fm.volume_degree})
         ds = ufl.Measure(
@@ -314,14 +312,22 @@ class CavityProblem:
         energy = energy_density * dx
         # Cavity volume of the model part, without the rigid-wall constant.
         volume = cavity_volume_form(u, ds_wetted)
-        # Residual pieces: dPi_s/du . v and dV/du . v; Jacobian of dPi_s - p dV.
+        return self._residual_forms(energy, volume, u, dx, extra_residual)
+
+    def _residual_forms(self, energy, volume, u, dx, extra_residual, thickness=None):
+        """(Pi_s, V, dPi_s/du . v (+ the extra term), dV/du . v, Jacobian of dPi_s - p dV)."""
+        v = ufl.TestFunction(self.space)
         d_energy = ufl.derivative(energy, self.state, v)
         if extra_residual is not None:
             d_energy = d_energy + extra_residual(
-                ResidualContext(space, self.state, u, v, d_energy, dx, self.material)
+                ResidualContext(
+                    self.space, self.state, u, v, d_energy, dx, self.material, thickness
+                )
             )
         d_volume = ufl.derivative(volume, self.state, v)
-        jacobian = ufl.derivative(d_energy - self.pressure * d_volume, self.state, dw)
+        jacobian = ufl.derivative(
+            d_energy - self.pressure * d_volume, self.state, ufl.TrialFunction(self.space)
+        )
         return energy, volume, d_energy, d_volume, jacobian
 
     def _component_space(self, component: int):

@@ -48,7 +48,7 @@ import ufl
 from dolfinx import fem, la
 from mpi4py import MPI
 
-from workbench.problem import CavityProblem, ResidualContext
+from workbench.problem import CavityProblem
 
 # sqrt(Theta . Theta + ROTATION_EPS^2): smooth at Theta = 0, an O(1e-16) change of d
 ROTATION_EPS = 1e-8
@@ -186,13 +186,10 @@ class ShellCavityProblem(CavityProblem):
         self.displacement_dofs_owned = parent[parent < n_owned]
         V3, _ = space.sub(0).collapse()
         N, T1, T2 = director_frame(V3, self._orientation, self.frame_axis)
-        self.normal, self.tangents = N, (T1, T2)
+        self.normal = N
         self.state = fem.Function(space, name="state")
         u, theta = ufl.split(self.state)
         self.u_ufl = u
-        self.rotation_ufl = theta
-        v = ufl.TestFunction(space)
-        dw = ufl.TrialFunction(space)
         dx = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": self.quadrature_degree})
 
         # Director d = cos|Theta| N + sin|Theta|/|Theta| Theta x N, Theta = theta_i T_i.
@@ -214,33 +211,31 @@ class ShellCavityProblem(CavityProblem):
             # the surface (det F <= 0), as ln J of the solid
             return ufl.exp(ufl.ln(ufl.det(A_psi)) - ufl.ln(ufl.det(A_chi)))
 
-        # The mid-surface's thickness stretch alpha_0 (the layers stay at zeta d: placing them
-        # at zeta alpha_0 d, without grad alpha_0, moved the cycle's W_in from -4.5 to -8.6 %
-        # of the solid's, measured)
-        alpha_0 = stretch(P + ufl.outer(N, nc), grad_phi + ufl.outer(d, nc))
-
         def maps(zeta):
             # A_Psi = P + zeta grad N + N nc, A_chi = grad phi + zeta grad d + d nc
             A_psi = P + zeta * grad_N + ufl.outer(N, nc)
             A_chi = grad_phi + zeta * grad_d + ufl.outer(d, nc)
             return A_psi, A_chi, stretch(A_psi, A_chi)
 
-        def deformation_gradient(zeta):
+        def stretched(A_psi, A_chi, alpha):
             # F~ = (A_chi + (alpha - 1) d nc) A_Psi^-1, det F~ = 1
-            A_psi, A_chi, alpha = maps(zeta)
             return (A_chi + (alpha - 1.0) * ufl.outer(d, nc)) * ufl.inv(A_psi)
 
-        self.deformation_gradient = deformation_gradient
+        self.deformation_gradient = lambda zeta: stretched(*maps(zeta))
         mu = self.material.mu
         half = 0.5 * self.thickness_constant
         energy_density = 0
         for point, weight in gauss_legendre(self.thickness_points, 1.0):
             zeta, weight = point * half, weight * half
             # W = mu/2 (F~ : F~ - 3), dV = det A_Psi dA dzeta
-            F = deformation_gradient(zeta)
-            energy_density += weight * 0.5 * mu * (ufl.inner(F, F) - 3.0) * ufl.det(maps(zeta)[0])
+            A_psi, A_chi, alpha = maps(zeta)
+            F = stretched(A_psi, A_chi, alpha)
+            energy_density += weight * 0.5 * mu * (ufl.inner(F, F) - 3.0) * ufl.det(A_psi)
         energy = energy_density * dx
-        self.thickness_stretch_ufl = alpha_0
+        # the mid-surface's thickness stretch alpha_0 (the layers stay at zeta d: placing them at
+        # zeta alpha_0 d, without grad alpha_0, moved the cycle's W_in from -4.5 to -8.6 % of
+        # the solid's, measured)
+        self.thickness_stretch_ufl = maps(0.0)[2]
         X = ufl.SpatialCoordinate(mesh)
 
         # Cavity volume. The material between the mid-surface (a material surface) and the
@@ -257,16 +252,9 @@ class ShellCavityProblem(CavityProblem):
         n_da = ufl.sign(ufl.dot(ref, N)) * ufl.cross(A * j0, A * j1) / ufl.sqrt(ufl.dot(ref, ref))
         volume = -self.wetted_side / 3.0 * ufl.dot(x, n_da) * dx
 
-        d_energy = ufl.derivative(energy, self.state, v)
-        if extra_residual is not None:
-            d_energy = d_energy + extra_residual(
-                ResidualContext(
-                    space, self.state, u, v, d_energy, dx, self.material, self.thickness_constant
-                )
-            )
-        d_volume = ufl.derivative(volume, self.state, v)
-        jacobian = ufl.derivative(d_energy - self.pressure * d_volume, self.state, dw)
-        return energy, volume, d_energy, d_volume, jacobian
+        return self._residual_forms(
+            energy, volume, u, dx, extra_residual, thickness=self.thickness_constant
+        )
 
     def _component_space(self, component: int):
         if component < 3:
