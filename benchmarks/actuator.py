@@ -45,6 +45,9 @@ FIDELITIES = [
     # snap-through is 26.68 mbar (-0.14 %), but Newton fails at V - V0 = 217.4 mm^3 on the
     # everted branch (dV/dp still > 0: a solver failure, not a fold), so the cycle stops.
     ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
+    # the clamp along the base circle's normals (the shell's and the paper's S4R clamp)
+    ("P2-P1 h0.5 L1 normal clamp", ["mesh.size=0.5", "geometry.clamp=normal"]),
+    ("P2-P1 h0.35 L1 normal clamp", ["mesh.size=0.35", "geometry.clamp=normal"]),
     # the mid-surface shell (workbench/shell.py); Z: Gauss points through the thickness (3)
     ("shell h0.5 Z2", ["mesh.size=0.5", "model.formulation=shell", "model.thickness_points=2"]),
     ("shell h0.5", ["mesh.size=0.5", "model.formulation=shell"]),

@@ -300,11 +300,63 @@ def _tip_top_faces(g: DomeGeometry, tip_vols: list[int], radius: float) -> list[
     return top
 
 
+NORMAL_SECTIONS = 33
+"""Normal segments a half through which the normal clamp's cutting surface is lofted."""
+
+
+def _near_base_circle(g: DomeGeometry, X: np.ndarray, dim: int) -> np.ndarray:
+    """Points within 0.8 t of the base circle (r = D/2, z = 0); the meridian's y is z."""
+    r, z = (X[:, 0], X[:, 1]) if dim == 1 else (np.hypot(X[:, 0], X[:, 1]), X[:, 2])
+    return np.hypot(r - g.R, z) < 0.8 * g.t
+
+
+def _on_clamp(g: DomeGeometry, X: np.ndarray, dim: int) -> bool:
+    """Whether the points of a boundary entity (dim 2 in 3D, 1 in the meridian) are the clamp's."""
+    if g.clamp == "normal":
+        return bool(np.all(_near_base_circle(g, X, dim)))
+    return bool(np.all(np.abs(X[:, 2 if dim == 2 else 1]) < 1e-7 * g.D))
+
+
+def _cut_by_normal_section(g: DomeGeometry, layers: list[int]) -> list[int]:
+    """The cap's layers (continued up to z = t) cut by the base circle's normals (clamp "normal").
+
+    The cutter is the surface X(1, v) + e N(1, v), |e| <= 0.8 t: a loft through the normal
+    segments at NORMAL_SECTIONS values of v (each contained exactly) on the y >= 0 half, and
+    its mirror image; each layer keeps its piece below it (the lowest centre of mass).
+    """
+    occ = gmsh.model.occ
+    mid = g.mid_surface
+    v = np.linspace(0.0, 1.0, NORMAL_SECTIONS)
+    X, N = mid.point(np.ones_like(v), v), mid.normal(np.ones_like(v), v)
+    wires = []
+    for lo, hi in zip(X - 0.8 * g.t * N, X + 0.8 * g.t * N, strict=True):
+        wires.append(occ.addWire([occ.addLine(occ.addPoint(*lo), occ.addPoint(*hi))]))
+    cutter = [e for e in occ.addThruSections(wires, makeSolid=False, makeRuled=False) if e[0] == 2]
+    image = occ.copy(cutter)
+    occ.mirror(image, 0.0, 1.0, 0.0, 0.0)
+    cutter += image
+    occ.synchronize()
+    _, omap = occ.fragment([(3, layer) for layer in layers], cutter)
+    occ.synchronize()
+    kept = []
+    for pieces in omap[: len(layers)]:
+        vols = [t for d, t in pieces if d == 3]
+        low = min(vols, key=lambda w: occ.getCenterOfMass(3, w)[2])
+        occ.remove([(3, w) for w in vols if w != low], recursive=True)
+        kept.append(low)
+    occ.synchronize()
+    _remove_orphans(3, kept)  # the cutter's pieces outside the layers
+    return kept
+
+
 def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list[int]]:
     """Build the meshed solids; return {cell tag: [volume tags]}."""
     occ = gmsh.model.occ
     cap = g.profile == "cap"
     layers = _layers(g, m.layers)
+    plane_cut = cap and g.clamp == "plane"  # the continued layers cut by z = 0 (else: normals)
+    if cap and not plane_cut:
+        layers = _cut_by_normal_section(g, layers)
     objects = list(layers)
     if g.tip_extra_thickness > 0 and not cap:  # extra tip material on the upper (pillar) side
         z0 = -g.h + 0.5 * g.t
@@ -320,14 +372,14 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
     if cap and g.pillar == "soft" and rp < g.a - 1e-6 * g.D:  # splits the tip top at r_p
         tools.append(occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, rp))
     above = len(tools)  # cap: the layers of the taller cap (up to z = t), cut by z = 0
-    if cap:
+    if plane_cut:
         tools.append(occ.addBox(-big, -big, 0.0, 2 * big, 2 * big, big))
     if half:
         tools.append(occ.addBox(-big, 0.0, -big, 2 * big, big, 2 * big))
     occ.synchronize()
     pieces, tool_sets = _fragment_keep(objects, tools)
     kept = set().union(*map(set, pieces))
-    if cap:
+    if plane_cut:
         kept -= tool_sets[above]
     drop = set().union(*tool_sets, *map(set, pieces)) - kept
     if half:
@@ -449,7 +501,7 @@ def _classify_boundary(
                 facets[TIP_TOP].append(f)
             continue
         ctag, cell = owners[0]
-        if np.all(np.abs(X[:, zc]) < tol):
+        if _on_clamp(g, X, dim):
             facets[CLAMP].append(f)
         elif dim == 2 and np.all(np.abs(X[:, 1]) < tol):
             facets[SYMMETRY].append(f)
@@ -470,18 +522,17 @@ def _classify_boundary(
 
 def _size_fields(g: DomeGeometry, m: MeshOptions, dim: int) -> None:
     """Background size: refine_factor * size at the clamp and tip edges, size far away."""
-    tol = 1e-7 * g.D
     picked = []
     if dim == 3:
         for _, c in gmsh.model.getEntities(1):
             pts = np.asarray(gmsh.model.getValue(1, c, list(_curve_params(c)))).reshape(-1, 3)
             r = np.hypot(pts[:, 0] - g.s, pts[:, 1])
-            if np.all(np.abs(pts[:, 2]) < tol) or np.all(np.abs(r - g.a) < 1e-6 * g.D):
+            if _on_clamp(g, pts, 2) or np.all(np.abs(r - g.a) < 1e-6 * g.D):
                 picked.append(c)
     else:
         for _, c in gmsh.model.getEntities(0):
             x = np.asarray(gmsh.model.getValue(0, c, []))
-            if abs(x[1]) < tol or abs(x[0] - g.a) < 1e-6 * g.D:
+            if _on_clamp(g, x[None, :], 1) or abs(x[0] - g.a) < 1e-6 * g.D:
                 picked.append(c)
     f = gmsh.model.mesh.field
     dist = f.add("Distance")

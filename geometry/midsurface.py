@@ -50,6 +50,11 @@ def validate_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str)
         raise SettingsError(f"geometry.profile = {geometry.profile!r} must be 'cap' (shell)")
     if geometry.pillar != "rigid":
         raise SettingsError(f"geometry.pillar = {geometry.pillar!r} must be 'rigid' (shell)")
+    if geometry.clamp != "normal":
+        raise SettingsError(
+            f"geometry.clamp = {geometry.clamp!r} must be 'normal' (shell: its clamped edge is the "
+            "section along the mid-surface's normals)"
+        )
     if geometry.tip_extra_thickness != 0.0:
         raise SettingsError(
             f"geometry.tip_extra_thickness = {geometry.tip_extra_thickness!r} must be 0 (shell)"

@@ -27,6 +27,8 @@ from geometry.shape import (
 )
 from workbench.config import SettingsError, check_choice, check_keys, check_range
 
+CLAMPS = ("plane", "normal")
+"""Clamped sections of the wall at the base circle (:attr:`DomeGeometry.clamp`)."""
 VARIANTS = ("full", "half", "axisymmetric")
 """Mesh variants: full 3D, half 3D (y >= 0, mirror plane y = 0), axisymmetric meridian (2D)."""
 
@@ -83,6 +85,12 @@ class DomeGeometry:
         tip_extra_thickness: Extra tip thickness added on its upper (pillar) side; the tip
             is t + tip_extra_thickness thick (cap: the tip's upper face translated by +z).
         density: Mass density (t/mm^3); Smooth-Sil 950 is 1.24e-9.
+        clamp: The clamped section of the wall at the base circle: ``"plane"`` (default: its
+            section by the clamp plane z = 0, a base bonded to a flat support) or ``"normal"``
+            (cap profile: the section along the mid-surface's normals at the base circle, the
+            clamped edge of a shell model such as the paper's S4R one; the mid-surface model's
+            only clamp). The two differ by the wedges between them (t/2 cot of the flank's
+            angle to the plane, each side); the plane one is the stiffer (README "Clamp").
         imperfection: Lateral offset of the apex out of the mirror plane (mm): the meshed
             dome is sheared, y -> y - imperfection z / h (the clamp plane z = 0 fixed, volumes
             kept, the apex moved to (s, imperfection, -h), a horizontal face moved sideways);
@@ -101,6 +109,7 @@ class DomeGeometry:
     pillar_diameter: float = 2.0
     pillar: str = "rigid"
     tip_extra_thickness: float = 0.0
+    clamp: str = "plane"
     imperfection: float = 0.0
     density: float = SMOOTH_SIL_950_DENSITY
 
@@ -168,6 +177,12 @@ class DomeGeometry:
             g + "pillar_diameter", self.pillar_diameter, 0.0, d, low_open=True, why="pillar <= tip"
         )
         check_choice(g + "pillar", self.pillar, ("rigid", "soft"))
+        check_choice(g + "clamp", self.clamp, CLAMPS)
+        if self.clamp == "normal" and self.profile != "cap":
+            raise SettingsError(
+                f"{g}clamp = 'normal' needs geometry.profile = 'cap' (the builder cuts the cap's "
+                f"continued offsets by the base circle's normals), got {self.profile!r}"
+            )
         _range(g + "density", self.density, 0.0, low_open=True)
         _range(g + "imperfection", self.imperfection, -t, t, why="|imperfection| <= t")
         if self.imperfection and self.pillar != "rigid":
@@ -265,21 +280,29 @@ class DomeGeometry:
 
     @cached_property
     def _wetted(self) -> dict[str, float]:
-        return sheet_integrals(self.mid_surface, +0.5 * self.t)
+        return sheet_integrals(self.mid_surface, +0.5 * self.t, clamp=self.clamp)
 
     @cached_property
     def _outer(self) -> dict[str, Any]:
-        return sheet_integrals(self.mid_surface, -0.5 * self.t)
+        return sheet_integrals(self.mid_surface, -0.5 * self.t, clamp=self.clamp)
 
     def rigid_wall_volume_term(self) -> float:
         """V_walls = (1/3) int_walls X . n dA over the rigid chamber walls = pi Rc^2 depth.
 
+        Clamp "normal": plus the same integral over the strip of the base circle's normals
+        between the wetted edge and the clamp plane (the lower half of the clamped face,
+        wetted by the air of the wedge between it and the plane; the strip is fixed).
+
         The walls are the cylinder side r = Rc (X . n = Rc, area 2 pi Rc depth) and the floor
         z = -depth (X . n = depth, area pi Rc^2), n pointing out of the air. Everything that
-        closes the cavity at the top lies in the clamp plane z = 0 (the clamp ring face and
-        the rigid annulus between the wetted edge and the chamber rim), where X . n = 0, so
-        V_walls is exact whatever the clamp ring looks like.
+        closes the cavity at the top (clamp "plane": the clamp ring face and the rigid annulus
+        between the wetted edge and the chamber rim) lies in the clamp plane z = 0, where
+        X . n = 0, so V_walls is exact whatever the clamp ring looks like.
         """
+        return self.chamber_cylinder_volume() - self._wetted["strip_flux"]
+
+    def chamber_cylinder_volume(self) -> float:
+        """Volume pi Rc^2 depth of the chamber cylinder below the clamp plane."""
         rc = self.chamber_radius
         return math.pi * rc * rc * self.chamber_depth
 
@@ -298,7 +321,7 @@ class DomeGeometry:
 
     def cavity_volume(self) -> float:
         """Reference cavity (air) volume: chamber cylinder minus the wetted bowl."""
-        return self.rigid_wall_volume_term() - self.wetted_bowl_volume()
+        return self.chamber_cylinder_volume() - self.wetted_bowl_volume()
 
     def tip_volume(self) -> float:
         """Material volume of the tip (inside the cylinder r <= d/2, through the thickness).
@@ -335,12 +358,12 @@ class DomeGeometry:
         """Closed forms of the concentric shape (s = 0), else None.
 
         Torus (needs R - a >= h: circular meridian) or spherical cap (needs h <= R: the sphere
-        through the base circle and the apex is a graph; spherical shell segment).
+        through the base circle and the apex is a graph; spherical shell segment); plane clamp.
         Keys: wetted/outer bowl volume, shell, cavity and tip volumes, wetted and outer area
         (the outer area incl. the tip's upper face, without a thicker tip's step side) and
         the tip's upper-face area.
         """
-        if self.s != 0.0:
+        if self.s != 0.0 or self.clamp != "plane":
             return None
         R, a, h, t = self.R, self.a, self.h, self.t
         if self.profile == "tangent_torus":
@@ -369,7 +392,7 @@ class DomeGeometry:
             "wetted_bowl_volume": wet,
             "outer_bowl_volume": out,
             "shell_volume": wet - out + self.tip_extra_volume(),
-            "cavity_volume": self.rigid_wall_volume_term() - wet,
+            "cavity_volume": self.chamber_cylinder_volume() - wet,
             "tip_volume": tip,
             "wetted_area": wet_area,
             "outer_area": out_area,

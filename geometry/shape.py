@@ -338,7 +338,7 @@ def _gauss(panels: int, order: int, a=0.0, b=1.0):
 
 
 def _sheet_part(mid: MidSurface, e: float, v, wv, u_hi, panels: int, order: int):
-    """(volume -int z dx^dy, area) of the offset sheet over u in [0, u_hi(v)] (one half)."""
+    """(signed volume -int z dx^dy, area) of the offset sheet over u in [0, u_hi(v)] (one half)."""
     g, gw = _gauss(panels, order)
     U = g[:, None] * u_hi[None, :]
     WU = gw[:, None] * u_hi[None, :]
@@ -348,19 +348,46 @@ def _sheet_part(mid: MidSurface, e: float, v, wv, u_hi, panels: int, order: int)
     area_el = np.linalg.norm(np.cross(Yu, Yv), axis=-1)
     vol = np.sum(-Y[..., 2] * jac_xy * WU * wv[None, :])
     area = np.sum(area_el * WU * wv[None, :])
-    return abs(float(vol)), float(area)
+    return float(vol), float(area)
 
 
-def sheet_integrals(mid: MidSurface, e: float, panels: int = 4, order: int = 16) -> dict:
+def _normal_strip_part(mid: MidSurface, e: float, v, wv, panels: int, order: int):
+    """Signed (-int z dx^dy, (1/3) int Y . n dA) over the strip Y = X + e (1 - sigma) N at u = 1.
+
+    The strip of the base circle's normals between the offset sheet's edge (sigma = 0) and the
+    base circle (sigma = 1, in z = 0), oriented as the sheet it continues (one half).
+    """
+    g, gw = _gauss(panels, order)
+    S = np.broadcast_to(g[:, None], (len(g), len(v)))
+    V = np.broadcast_to(v[None, :], S.shape)
+    one = np.ones_like(S)
+    X, _, X_v = mid.first_derivatives(one, V)
+    N = mid.normal(one, V)
+    N_v = np.imag(mid.normal(one, V + 1j * 1e-30)) / 1e-30  # complex step
+    Y = X + e * (1.0 - S)[..., None] * N
+    Y_s = -e * N
+    Y_v = X_v + e * (1.0 - S)[..., None] * N_v
+    jac_xy = Y_s[..., 0] * Y_v[..., 1] - Y_s[..., 1] * Y_v[..., 0]
+    w = gw[:, None] * wv[None, :]
+    flux = np.einsum("...k,...k->...", Y, np.cross(Y_s, Y_v)) / 3.0
+    return float(np.sum(-Y[..., 2] * jac_xy * w)), float(np.sum(flux * w))
+
+
+def sheet_integrals(
+    mid: MidSurface, e: float, panels: int = 4, order: int = 16, clamp: str = "plane"
+) -> dict:
     """Volume under z = 0 above the offset sheet X + e N (both halves) and its area.
 
     The sheet runs from u = 0 (the tip edge of the torus profile, the apex of the cap) to the
-    clamp plane (u = u_top(v)). The volume is V = -int z dx^dy over the sheet (divergence
-    theorem with F = (0, 0, z)); for the torus the flat disc part of the bowl is not included
-    (it is pi a^2 (h + e)). Composite Gauss-Legendre in u (``panels`` x ``order`` points,
-    scaled to [0, u_top(v)]) and in v (2 ``panels`` x ``order``); the integrand is smooth
-    (also at the cap's pole, where the Jacobian vanishes linearly), so this is accurate to
-    round-off (checked against 16 x 24 panels and the torus / sphere closed forms).
+    clamp: ``"plane"``, the clamp plane (u = u_top(v)); ``"normal"`` (cap), the section by the
+    base circle's normals (u = 1), the volume closed by the strip of those normals between the
+    sheet's edge and the base circle (signed: the outer sheet's edge lies above z = 0). The
+    volume is V = -int z dx^dy over the sheet (divergence theorem with F = (0, 0, z)); for the
+    torus the flat disc part of the bowl is not included (it is pi a^2 (h + e)). Composite
+    Gauss-Legendre in u (``panels`` x ``order`` points, scaled to [0, u_top(v)]) and in v (2
+    ``panels`` x ``order``); the integrand is smooth (also at the cap's pole, where the Jacobian
+    vanishes linearly), so this is accurate to round-off (checked against 16 x 24 panels and the
+    torus / sphere closed forms).
 
     For the cap profile the same integrals over the part of the sheet inside the tip cylinder
     (distance < a from the tip axis; u < u_a(v), :meth:`MidSurface.radius_parameter`) are
@@ -368,16 +395,25 @@ def sheet_integrals(mid: MidSurface, e: float, panels: int = 4, order: int = 16)
     sheet starts at the tip edge).
 
     Returns:
-        ``{"volume", "area", "tip_volume", "tip_area", "edge_radius_max", "edge_radius_min"}``
-        where edge radius is the distance of the sheet's clamp-plane edge from the z axis.
+        ``{"volume", "area", "tip_volume", "tip_area", "strip_flux", "edge_radius_max",
+        "edge_radius_min"}`` where edge radius is the distance of the sheet's clamp edge from
+        the z axis and strip_flux is (1/3) int Y . n dA over the normal clamp's strip, n
+        pointing away from the bowl (0 for the plane clamp).
     """
     v, wv = _gauss(2 * panels, order)
-    utop = mid.top_parameter(v, e)
+    utop = np.ones_like(v) if clamp == "normal" else mid.top_parameter(v, e)
     vol, area = _sheet_part(mid, e, v, wv, utop, panels, order)
+    strip_flux = 0.0
+    if clamp == "normal":
+        strip_vol, strip_flux = _normal_strip_part(mid, e, v, wv, panels, order)
+        vol += strip_vol
+        strip_flux *= -np.sign(vol)  # normal out of the side away from the bowl
+    vol = abs(vol)
     tip_vol = tip_area = 0.0
     if mid.profile == "cap":
         ua = mid.radius_parameter(v, e, mid.a)
         tip_vol, tip_area = _sheet_part(mid, e, v, wv, ua, panels, order)
+        tip_vol = abs(tip_vol)
     edge = mid.offset_point(utop, v, e)
     r_edge = np.hypot(edge[..., 0], edge[..., 1])
     return {
@@ -385,6 +421,7 @@ def sheet_integrals(mid: MidSurface, e: float, panels: int = 4, order: int = 16)
         "area": 2.0 * area,
         "tip_volume": 2.0 * tip_vol,
         "tip_area": 2.0 * tip_area,
+        "strip_flux": 2.0 * strip_flux,
         "edge_radius_max": float(r_edge.max()),
         "edge_radius_min": float(r_edge.min()),
     }

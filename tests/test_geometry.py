@@ -251,6 +251,8 @@ BAD_GEOMETRY = [
     ({"tip_extra_thickness": -0.1}, "geometry.tip_extra_thickness"),
     ({"tip_extra_thickness": 3.0}, "geometry.tip_extra_thickness"),
     ({"density": 0.0}, "geometry.density"),
+    ({"clamp": "glued"}, "geometry.clamp"),
+    ({"clamp": "normal", "profile": "tangent_torus"}, "geometry.clamp"),
 ]
 
 
@@ -615,3 +617,36 @@ def test_cli_mesh_writes_outputs(tmp_path):
     assert info["geometry"]["s"] == 0 and info["geometry"]["profile"] == "cap"
     assert abs(info["measured_on_dolfinx_mesh"]["shell_volume_rel_error"]) < 1e-5
     assert abs(info["measured_on_dolfinx_mesh"]["cavity_volume_rel_error"]) < 1e-5
+
+
+# ---------------------------------------------------------------------------------------
+# the normal clamp: the wall's section along the base circle's normals
+@pytest.mark.parametrize(("s", "variant"), [(0.0, "full"), (2.0, "half")])
+def test_normal_clamp_mesh_matches_its_exact_volumes(s, variant):
+    # The cut by the lofted normal surface against the exact offsets closed by the strip of
+    # normals: 1e-5 (measured: shell 1.7e-7 / 1.8e-6, cavity 8e-7 / 1.3e-6 at s = 0 / 2).
+    g = DomeGeometry(s=s, clamp="normal").validate()
+    md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), variant)
+    got = integrals(md, info)
+    f = 2.0 if variant == "half" else 1.0
+    assert f * got["shell"] == pytest.approx(g.shell_volume(), rel=1e-5)
+    assert f * got["tip"] == pytest.approx(g.tip_volume(), rel=2e-5)
+    assert f * got["wetted_area"] == pytest.approx(info["derived"]["wetted_area"], rel=1e-5)
+    # the wall term closes the cavity: V_walls - 1/3 int_wetted X.N = the exact cavity
+    cavity = info["derived"]["rigid_wall_volume_term"] - f * got["bowl"]
+    assert cavity == pytest.approx(g.cavity_volume(), rel=1e-5)
+    # the same wall as the plane clamp's, up to the two wedges' difference (0.01 %)
+    plane = DomeGeometry(s=s).validate()
+    assert g.shell_volume() == pytest.approx(plane.shell_volume(), rel=2e-4)
+    assert set(info["facet_tags"]) >= {"clamp", "wetted", "outer", "tip_top"}
+    if s == 0.0:  # the concentric clamp face is the cone of normals through the centre
+        rs = g.cap_sphere_radius()
+        zc = rs - g.h
+        ft = md.facet_tags
+        clamp = ft.indices[ft.values == info["facet_tags"]["clamp"]]
+        md.mesh.topology.create_connectivity(2, 3)
+        X = md.mesh.geometry.x[entities_to_geometry(md.mesh, 2, clamp)].reshape(-1, 3)
+        r = np.hypot(X[:, 0], X[:, 1])
+        # off the cone by < 3e-7 mm (measured 7.7e-7 / zc: the loft between its sections)
+        assert np.abs(r * zc - g.R * (zc - X[:, 2])).max() < 2e-6 * zc
+        assert np.hypot(r - g.R, X[:, 2]).max() == pytest.approx(0.5 * g.t, rel=1e-6)

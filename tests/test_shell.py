@@ -24,7 +24,7 @@ from mpi4py import MPI
 from geometry import CLAMP, SYMMETRY, TIP
 from geometry.dome import _remove_orphans
 from geometry.midsurface import build_midsurface_mesh
-from workbench.actuator import ActuatorSettings, prisms_to_tets
+from workbench.actuator import ActuatorModel, ActuatorSettings, prisms_to_tets
 from workbench.cavity import VolumeControl
 from workbench.commands.run import load_scene
 from workbench.config import SettingsError
@@ -199,6 +199,30 @@ def test_the_dome_inflates_as_the_converged_solid(comm):
     assert p_shell[1] == pytest.approx(p_solid[1], rel=0.02)  # the first bump: -0.7 %
 
 
+def _stiffness_at_rest(comm, overrides, dv=0.05):
+    """dp/dV (mbar/mm^3) of the reference dome after a volume change of dv from rest."""
+    settings = ActuatorSettings.from_scene(
+        load_scene(SCENE, ["stability.mirror=false", "mesh.size=0.5", *overrides])
+    )
+    pb = ActuatorModel(comm, settings).problem
+    pb.control.target = pb.cavity_volume() + dv
+    assert pb.solve().converged
+    return 1e4 * pb.cavity_pressure() / dv
+
+
+def test_the_clamp_section_is_part_of_the_shell_solid_difference(comm):
+    # The dome's stiffness at rest (linear regime), mesh 0.5: the solid clamped along the base
+    # circle's normals (the shell's clamp) is softer than the one clamped in the plane z = 0
+    # (measured -0.56 %; -0.66 % at mesh 0.25), and the shell is closer to it than to the
+    # plane-clamped solid (measured -0.96 % against -1.52 %; at s = 0: -1.15 % against
+    # -2.45 %). The rest is the shell model (and the tip's oblique cut, ~0.4 %).
+    plane = _stiffness_at_rest(comm, [])
+    normal = _stiffness_at_rest(comm, ["geometry.clamp=normal"])
+    shell = _stiffness_at_rest(comm, ["model.formulation=shell"])
+    assert normal / plane - 1.0 == pytest.approx(-0.0056, abs=0.002)
+    assert shell / normal - 1.0 == pytest.approx(-0.0096, abs=0.003)
+
+
 def test_prisms_cut_into_conforming_tetrahedra():
     # two triangles sharing the edge (1, 2), numbered so that both cut cases occur
     tri = np.array([[0, 1, 2], [3, 2, 1]])
@@ -227,6 +251,7 @@ def test_prisms_cut_into_conforming_tetrahedra():
         ("mesh.layers=2", "mesh.layers"),
         ("geometry.pillar=soft", "geometry.pillar"),
         ("model.thickness_points=7", "thickness_points"),
+        ("geometry.clamp=plane", "geometry.clamp"),
     ],
 )
 def test_a_shell_scene_outside_what_the_shell_offers_is_rejected(override, name):

@@ -207,6 +207,9 @@ class ActuatorSettings:
         if formulation.kind == "shell":
             from geometry.midsurface import validate_midsurface
 
+            if "clamp" not in scene.get("geometry", {}):  # the shell's only clamp
+                geometry = replace(geometry, clamp="normal")
+
             validate_midsurface(geometry, mesh, variant)
             if mesh.layers != 1:
                 raise SettingsError(

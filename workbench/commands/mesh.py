@@ -81,9 +81,8 @@ def _measure(mesh_data, info: dict, geometry) -> dict:
     else:  # meridian, x[0] = r, x[1] = z: revolve with 2 pi r (Pappus)
         r = x[0]
         shell = integrate(2.0 * math.pi * r * dx)
-        # bowl between the wetted curve and z = 0 (solid inside it, n = its outward normal on
-        # the wetted curve): div(0, 2 pi r z) = 2 pi r
-        bowl = integrate(2.0 * math.pi * r * x[1] * n[1] * ds(wet))
+        # the 3D (1/3) int X . n dA of the wetted face revolved: X . n = r n_r + z n_z
+        bowl = integrate(2.0 * math.pi * r * (r * n[0] + x[1] * n[1]) / 3.0 * ds(wet))
         wet_area = integrate(2.0 * math.pi * r * ds(wet))
     cavity = vw - bowl
     return {
