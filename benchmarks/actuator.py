@@ -164,6 +164,8 @@ def report(comm: MPI.Comm, rows: list[dict], name: str, meta: dict) -> dict:
         r
         for r in rows[:-1]
         if r["status"] == "complete"
+        # a rung that changes the dome (e.g. geometry.clamp) is a comparison, not a fidelity
+        and not any(o.startswith("geometry.") for o in r.get("overrides", []))
         and r["max_rel_difference"] is not None
         and r["max_rel_difference"] <= TOLERANCE
     ]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from benchmarks.actuator import FIDELITIES, resolved_scene, row_from_run
+from benchmarks.actuator import FIDELITIES, report, resolved_scene, row_from_run
 from workbench.actuator import QOI_KEYS
 
 
@@ -25,6 +25,31 @@ def fake_run(folder, scene: dict) -> None:
         snap_events=[{"relaxation_wall_time_s": 0.25}, {"relaxation_wall_time_s": 0.5}],
     )  # fmt: skip
     (folder / "summary.json").write_text(json.dumps(summary))
+
+
+def test_the_default_fidelity_is_the_cheapest_rung_within_tolerance_of_the_same_dome(
+    monkeypatch, tmp_path
+):
+    # a rung that changes the dome (here the clamp) is never the default, however cheap
+    from mpi4py import MPI
+
+    import benchmarks.common
+
+    monkeypatch.setattr(benchmarks.common, "RESULTS", tmp_path)
+
+    def row(label, overrides, wall, scale):
+        qois = {k: scale for k in QOI_KEYS}
+        return {"label": label, "overrides": overrides, "status": "complete",
+                "wall_time_s": wall, **qois}  # fmt: skip
+
+    rows = [
+        row("coarse", ["mesh.size=0.5"], 100.0, 1.03),  # 3 % off
+        row("normal clamp", ["mesh.size=0.5", "geometry.clamp=normal"], 50.0, 1.01),
+        row("medium", ["mesh.size=0.35"], 300.0, 1.01),
+        row("fine", ["mesh.size=0.25"], 900.0, 1.0),
+    ]
+    out = report(MPI.COMM_SELF, rows, "actuator-test", {})
+    assert out["default_fidelity"] == "medium"
 
 
 def test_a_rung_is_taken_from_a_run_of_its_own_scene(tmp_path):
