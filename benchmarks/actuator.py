@@ -36,6 +36,7 @@ COMMON = [
     "outputs.frames=false",
     "fidelity.error_estimate=false",  # the ladder is the error estimate
 ]
+NORMAL_SECTIONS = ["geometry.clamp=normal", "geometry.tip_cut=normal"]
 # mesh.size <= 2.5 t = 0.5 mm is the coarsest one P2 layer admits (geometry validation). The
 # last row is the reference of the differences.
 FIDELITIES = [
@@ -48,6 +49,10 @@ FIDELITIES = [
     # the clamp along the base circle's normals (the shell's and the paper's S4R clamp)
     ("P2-P1 h0.5 L1 normal clamp", ["mesh.size=0.5", "geometry.clamp=normal"]),
     ("P2-P1 h0.35 L1 normal clamp", ["mesh.size=0.35", "geometry.clamp=normal"]),
+    # ... and the tip region cut along the normals too: the shell's boundaries in 3D
+    ("P2-P1 h0.5 L1 normal sections", NORMAL_SECTIONS + ["mesh.size=0.5"]),
+    ("P2-P1 h0.35 L1 normal sections", NORMAL_SECTIONS + ["mesh.size=0.35"]),
+    ("P2-P1 h0.25 L1 normal sections", NORMAL_SECTIONS + ["mesh.size=0.25"]),
     # the mid-surface shell (workbench/shell.py); Z: Gauss points through the thickness (3)
     ("shell h0.5 Z2", ["mesh.size=0.5", "model.formulation=shell", "model.thickness_points=2"]),
     ("shell h0.5", ["mesh.size=0.5", "model.formulation=shell"]),

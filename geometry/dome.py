@@ -310,6 +310,13 @@ def _near_base_circle(g: DomeGeometry, X: np.ndarray, dim: int) -> np.ndarray:
     return np.hypot(r - g.R, z) < 0.8 * g.t
 
 
+def _on_tip_edge(g: DomeGeometry, X: np.ndarray, r: np.ndarray) -> bool:
+    """Whether the points of a curve (3D) lie on the tip region's edge (r: to the tip axis)."""
+    if g.tip_cut == "normal":  # the section along the normals: within t/2 of the mid edge
+        return bool(np.all(np.abs(r - g.a) < 0.6 * g.t) and np.all(X[:, 2] < -0.5 * g.h))
+    return bool(np.all(np.abs(r - g.a) < 1e-6 * g.D))
+
+
 def _on_clamp(g: DomeGeometry, X: np.ndarray, dim: int) -> bool:
     """Whether the points of a boundary entity (dim 2 in 3D, 1 in the meridian) are the clamp's."""
     if g.clamp == "normal":
@@ -317,36 +324,57 @@ def _on_clamp(g: DomeGeometry, X: np.ndarray, dim: int) -> bool:
     return bool(np.all(np.abs(X[:, 2 if dim == 2 else 1]) < 1e-7 * g.D))
 
 
-def _cut_by_normal_section(g: DomeGeometry, layers: list[int]) -> list[int]:
-    """The cap's layers (continued up to z = t) cut by the base circle's normals (clamp "normal").
+def _normal_loft(g: DomeGeometry, u: np.ndarray, v: np.ndarray) -> list[tuple[int, int]]:
+    """The surface of the mid-surface's normals along the curve (u(v), v), |e| <= 0.8 t.
 
-    The cutter is the surface X(1, v) + e N(1, v), |e| <= 0.8 t: a loft through the normal
-    segments at NORMAL_SECTIONS values of v (each contained exactly) on the y >= 0 half, and
-    its mirror image; each layer keeps its piece below it (the lowest centre of mass).
+    A loft through the normal segments at the given points (each contained exactly) of the
+    y >= 0 half, and its mirror image.
     """
     occ = gmsh.model.occ
-    mid = g.mid_surface
-    v = np.linspace(0.0, 1.0, NORMAL_SECTIONS)
-    X, N = mid.point(np.ones_like(v), v), mid.normal(np.ones_like(v), v)
+    X, N = g.mid_surface.point(u, v), g.mid_surface.normal(u, v)
     wires = []
     for lo, hi in zip(X - 0.8 * g.t * N, X + 0.8 * g.t * N, strict=True):
         wires.append(occ.addWire([occ.addLine(occ.addPoint(*lo), occ.addPoint(*hi))]))
-    cutter = [e for e in occ.addThruSections(wires, makeSolid=False, makeRuled=False) if e[0] == 2]
-    image = occ.copy(cutter)
+    loft = [e for e in occ.addThruSections(wires, makeSolid=False, makeRuled=False) if e[0] == 2]
+    image = occ.copy(loft)
     occ.mirror(image, 0.0, 1.0, 0.0, 0.0)
-    cutter += image
+    return loft + image
+
+
+def _cut_by_normal_sections(g: DomeGeometry, layers: list[int]) -> tuple[list[int], set[int]]:
+    """The cap's layers (continued up to z = t) cut along the mid-surface's normals.
+
+    Clamp "normal": at the base circle (the rim band beyond it, the piece whose centre of mass
+    lies above z = -t/2, is dropped); tip_cut "normal": at the mid-surface's distance d/2 from
+    the tip axis (the piece holding the apex is the tip). Returns the volumes and the tip's
+    among them (empty unless tip_cut is "normal").
+    """
+    occ = gmsh.model.occ
+    v = np.linspace(0.0, 1.0, NORMAL_SECTIONS)
+    cutters = []
+    if g.clamp == "normal":
+        cutters += _normal_loft(g, np.ones_like(v), v)
+    if g.tip_cut == "normal":
+        cutters += _normal_loft(g, g.mid_surface.radius_parameter(v, 0.0, g.a), v)
     occ.synchronize()
-    _, omap = occ.fragment([(3, layer) for layer in layers], cutter)
+    _, omap = occ.fragment([(3, layer) for layer in layers], cutters)
     occ.synchronize()
-    kept = []
+    kept, tip = [], set()
     for pieces in omap[: len(layers)]:
         vols = [t for d, t in pieces if d == 3]
-        low = min(vols, key=lambda w: occ.getCenterOfMass(3, w)[2])
-        occ.remove([(3, w) for w in vols if w != low], recursive=True)
-        kept.append(low)
+        com = {w: occ.getCenterOfMass(3, w) for w in vols}
+        if g.clamp == "normal":  # the rim band beyond the clamp's section (up to z = t):
+            # the one piece whose centre of mass lies above z = -t/2 (the band spans about
+            # -t/2 < z < t, the flank and the tip reach down to the apex)
+            beyond = [w for w in vols if com[w][2] > -0.5 * g.t]
+            occ.remove([(3, w) for w in beyond], recursive=True)
+            vols = [w for w in vols if w not in beyond]
+        kept += vols
+        if g.tip_cut == "normal":  # the piece holding the apex (s, 0, -h) of the mid-surface
+            tip |= {w for w in vols if gmsh.model.isInside(3, w, [g.s, 0.0, -g.h])}
     occ.synchronize()
-    _remove_orphans(3, kept)  # the cutter's pieces outside the layers
-    return kept
+    _remove_orphans(3, kept)  # the cutters' pieces outside the layers
+    return kept, tip
 
 
 def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list[int]]:
@@ -355,8 +383,10 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
     cap = g.profile == "cap"
     layers = _layers(g, m.layers)
     plane_cut = cap and g.clamp == "plane"  # the continued layers cut by z = 0 (else: normals)
-    if cap and not plane_cut:
-        layers = _cut_by_normal_section(g, layers)
+    tip_objects: set[int] = set()
+    if cap and (g.clamp == "normal" or g.tip_cut == "normal"):
+        layers, tip_objects = _cut_by_normal_sections(g, layers)
+    vertical_tip = g.tip_cut == "vertical"
     objects = list(layers)
     if g.tip_extra_thickness > 0 and not cap:  # extra tip material on the upper (pillar) side
         z0 = -g.h + 0.5 * g.t
@@ -366,8 +396,7 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
     # the tip cylinder must reach above the tip region's upper face (cap: the steep flank's
     # tip edge); it meets the shell only along the tip edge (|s| + a <= R - 2 t)
     zhi = (g.tip_top_z_max - g.tip_extra_thickness if cap else g.tip_top_z) + 0.5 * g.t
-    tip_tool = occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, g.a)
-    tools = [tip_tool]
+    tools = [occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, g.a)] if vertical_tip else []
     rp = 0.5 * g.pillar_diameter
     if cap and g.pillar == "soft" and rp < g.a - 1e-6 * g.D:  # splits the tip top at r_p
         tools.append(occ.addCylinder(g.s, 0.0, zlo, 0.0, 0.0, zhi - zlo, rp))
@@ -389,7 +418,12 @@ def _build_solids(g: DomeGeometry, m: MeshOptions, half: bool) -> dict[int, list
                 drop.add(v)
     occ.remove([(3, v) for v in drop], recursive=True)
     occ.synchronize()
-    tip_set = tool_sets[0]  # (the pillar cylinder's pieces lie inside the tip cylinder)
+    if vertical_tip:  # (the pillar cylinder's pieces lie inside the tip cylinder)
+        tip_set = tool_sets[0]
+    else:  # the fragments of the tip pieces cut along the normals
+        tip_set = set().union(
+            *(set(p) for v, p in zip(objects, pieces, strict=True) if v in tip_objects)
+        )
     groups: dict[int, list[int]] = {SHELL: [], TIP: []}
     for v in sorted(kept):
         groups[TIP if v in tip_set else SHELL].append(v)
@@ -527,7 +561,7 @@ def _size_fields(g: DomeGeometry, m: MeshOptions, dim: int) -> None:
         for _, c in gmsh.model.getEntities(1):
             pts = np.asarray(gmsh.model.getValue(1, c, list(_curve_params(c)))).reshape(-1, 3)
             r = np.hypot(pts[:, 0] - g.s, pts[:, 1])
-            if _on_clamp(g, pts, 2) or np.all(np.abs(r - g.a) < 1e-6 * g.D):
+            if _on_clamp(g, pts, 2) or _on_tip_edge(g, pts, r):
                 picked.append(c)
     else:
         for _, c in gmsh.model.getEntities(0):

@@ -43,7 +43,6 @@ SHELL_VARIANTS = ("half", "full")
 
 def validate_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str) -> None:
     """Reject what the shell model does not offer (before any gmsh call)."""
-    validate(geometry, mesh, "full" if variant == "full" else "half")
     if variant not in SHELL_VARIANTS:
         raise SettingsError(f"model.variant = {variant!r} must be one of {SHELL_VARIANTS} (shell)")
     if geometry.profile != "cap":
@@ -55,6 +54,11 @@ def validate_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str)
             f"geometry.clamp = {geometry.clamp!r} must be 'normal' (shell: its clamped edge is the "
             "section along the mid-surface's normals)"
         )
+    if geometry.tip_cut != "normal":
+        raise SettingsError(
+            f"geometry.tip_cut = {geometry.tip_cut!r} must be 'normal' (shell: its tip region "
+            "ends at the mid-surface's distance d/2 from the axis, along the normals)"
+        )
     if geometry.tip_extra_thickness != 0.0:
         raise SettingsError(
             f"geometry.tip_extra_thickness = {geometry.tip_extra_thickness!r} must be 0 (shell)"
@@ -63,6 +67,7 @@ def validate_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str)
         raise SettingsError(f"geometry.imperfection = {geometry.imperfection!r} must be 0 (shell)")
     if mesh.order != 2:
         raise SettingsError(f"mesh.order = {mesh.order!r} must be 2 (shell: curved triangles)")
+    validate(geometry, mesh, "full" if variant == "full" else "half")  # the general ranges
 
 
 def build_midsurface_model(geometry: DomeGeometry, mesh: MeshOptions, variant: str) -> dict:

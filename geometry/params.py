@@ -29,6 +29,8 @@ from workbench.config import SettingsError, check_choice, check_keys, check_rang
 
 CLAMPS = ("plane", "normal")
 """Clamped sections of the wall at the base circle (:attr:`DomeGeometry.clamp`)."""
+TIP_CUTS = ("vertical", "normal")
+"""Sections bounding the tip region (:attr:`DomeGeometry.tip_cut`)."""
 VARIANTS = ("full", "half", "axisymmetric")
 """Mesh variants: full 3D, half 3D (y >= 0, mirror plane y = 0), axisymmetric meridian (2D)."""
 
@@ -91,6 +93,10 @@ class DomeGeometry:
             clamped edge of a shell model such as the paper's S4R one; the mid-surface model's
             only clamp). The two differ by the wedges between them (t/2 cot of the flank's
             angle to the plane, each side); the plane one is the stiffer (README "Clamp").
+        tip_cut: The section that bounds the (stiffened) tip region: ``"vertical"`` (default:
+            the cylinder r = d/2 about the tip axis, under the vertical pillar) or ``"normal"``
+            (cap, rigid pillar, no extra tip thickness: the section along the mid-surface's
+            normals at its distance d/2 from the axis, the mid-surface model's tip edge).
         imperfection: Lateral offset of the apex out of the mirror plane (mm): the meshed
             dome is sheared, y -> y - imperfection z / h (the clamp plane z = 0 fixed, volumes
             kept, the apex moved to (s, imperfection, -h), a horizontal face moved sideways);
@@ -110,6 +116,7 @@ class DomeGeometry:
     pillar: str = "rigid"
     tip_extra_thickness: float = 0.0
     clamp: str = "plane"
+    tip_cut: str = "vertical"
     imperfection: float = 0.0
     density: float = SMOOTH_SIL_950_DENSITY
 
@@ -182,6 +189,15 @@ class DomeGeometry:
             raise SettingsError(
                 f"{g}clamp = 'normal' needs geometry.profile = 'cap' (the builder cuts the cap's "
                 f"continued offsets by the base circle's normals), got {self.profile!r}"
+            )
+        check_choice(g + "tip_cut", self.tip_cut, TIP_CUTS)
+        if self.tip_cut == "normal" and (
+            self.profile != "cap" or self.pillar != "rigid" or self.tip_extra_thickness
+        ):
+            raise SettingsError(
+                f"{g}tip_cut = 'normal' needs geometry.profile = 'cap', pillar = 'rigid' and "
+                f"tip_extra_thickness = 0 (got {self.profile!r}, {self.pillar!r}, "
+                f"{self.tip_extra_thickness!r})"
             )
         _range(g + "density", self.density, 0.0, low_open=True)
         _range(g + "imperfection", self.imperfection, -t, t, why="|imperfection| <= t")
@@ -280,11 +296,15 @@ class DomeGeometry:
 
     @cached_property
     def _wetted(self) -> dict[str, float]:
-        return sheet_integrals(self.mid_surface, +0.5 * self.t, clamp=self.clamp)
+        return sheet_integrals(
+            self.mid_surface, +0.5 * self.t, clamp=self.clamp, tip_cut=self.tip_cut
+        )
 
     @cached_property
     def _outer(self) -> dict[str, Any]:
-        return sheet_integrals(self.mid_surface, -0.5 * self.t, clamp=self.clamp)
+        return sheet_integrals(
+            self.mid_surface, -0.5 * self.t, clamp=self.clamp, tip_cut=self.tip_cut
+        )
 
     def rigid_wall_volume_term(self) -> float:
         """V_walls = (1/3) int_walls X . n dA over the rigid chamber walls = pi Rc^2 depth.
@@ -331,7 +351,8 @@ class DomeGeometry:
         """
         if self.profile == "tangent_torus":
             return math.pi * self.a**2 * self.tip_thickness
-        return self._wetted["tip_volume"] - self._outer["tip_volume"] + self.tip_extra_volume()
+        between = self._wetted["tip_volume"] - self._outer["tip_volume"]
+        return abs(between) + self.tip_extra_volume()
 
     def shell_volume(self) -> float:
         """Material volume of the dome: flank plus tip (pillar excluded)."""
@@ -363,7 +384,7 @@ class DomeGeometry:
         (the outer area incl. the tip's upper face, without a thicker tip's step side) and
         the tip's upper-face area.
         """
-        if self.s != 0.0 or self.clamp != "plane":
+        if self.s != 0.0 or self.clamp != "plane" or self.tip_cut != "vertical":
             return None
         R, a, h, t = self.R, self.a, self.h, self.t
         if self.profile == "tangent_torus":

@@ -283,6 +283,14 @@ class MidSurface:
                 break
         return u
 
+    def tip_edge_slope(self, u, v) -> np.ndarray:
+        """du/dv along a curve of constant distance from the tip axis on the mid-surface."""
+        X, X_u, X_v = self.first_derivatives(u, v)
+        dx, dy = X[..., 0] - self.s, X[..., 1]
+        rho_u = dx * X_u[..., 0] + dy * X_u[..., 1]
+        rho_v = dx * X_v[..., 0] + dy * X_v[..., 1]
+        return -rho_v / rho_u
+
     def _curvatures(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Gaussian and mean curvature (K, H) on an n x n parameter grid."""
         u = np.linspace(0.0, 1.0, n)
@@ -351,19 +359,24 @@ def _sheet_part(mid: MidSurface, e: float, v, wv, u_hi, panels: int, order: int)
     return float(vol), float(area)
 
 
-def _normal_strip_part(mid: MidSurface, e: float, v, wv, panels: int, order: int):
-    """Signed (-int z dx^dy, (1/3) int Y . n dA) over the strip Y = X + e (1 - sigma) N at u = 1.
+def _normal_strip_part(mid: MidSurface, e: float, v, wv, panels: int, order: int, u=None):
+    """Signed (-int z dx^dy, (1/3) int Y . n dA) over the strip Y = X + e (1 - sigma) N.
 
-    The strip of the base circle's normals between the offset sheet's edge (sigma = 0) and the
-    base circle (sigma = 1, in z = 0), oriented as the sheet it continues (one half).
+    The strip of the mid-surface's normals along the curve u(v) (default u = 1, the base circle)
+    between the offset sheet's edge (sigma = 0) and the mid-surface (sigma = 1), oriented as
+    the sheet it continues (one half).
     """
     g, gw = _gauss(panels, order)
     S = np.broadcast_to(g[:, None], (len(g), len(v)))
     V = np.broadcast_to(v[None, :], S.shape)
-    one = np.ones_like(S)
-    X, _, X_v = mid.first_derivatives(one, V)
-    N = mid.normal(one, V)
-    N_v = np.imag(mid.normal(one, V + 1j * 1e-30)) / 1e-30  # complex step
+    U = np.ones_like(S) if u is None else np.broadcast_to(np.asarray(u)[None, :], S.shape)
+    u_v = 0.0 if u is None else mid.tip_edge_slope(U, V)[..., None]  # du/dv along the curve
+    X, X_u, X_v = mid.first_derivatives(U, V)
+    N = mid.normal(U, V)
+    step = 1e-30  # complex step
+    N_u = np.imag(mid.normal(U + 1j * step, V)) / step
+    N_v = np.imag(mid.normal(U, V + 1j * step)) / step
+    X_v, N_v = X_v + u_v * X_u, N_v + u_v * N_u  # derivatives along the curve
     Y = X + e * (1.0 - S)[..., None] * N
     Y_s = -e * N
     Y_v = X_v + e * (1.0 - S)[..., None] * N_v
@@ -374,7 +387,12 @@ def _normal_strip_part(mid: MidSurface, e: float, v, wv, panels: int, order: int
 
 
 def sheet_integrals(
-    mid: MidSurface, e: float, panels: int = 4, order: int = 16, clamp: str = "plane"
+    mid: MidSurface,
+    e: float,
+    panels: int = 4,
+    order: int = 16,
+    clamp: str = "plane",
+    tip_cut: str = "vertical",
 ) -> dict:
     """Volume under z = 0 above the offset sheet X + e N (both halves) and its area.
 
@@ -410,7 +428,12 @@ def sheet_integrals(
         strip_flux *= -np.sign(vol)  # normal out of the side away from the bowl
     vol = abs(vol)
     tip_vol = tip_area = 0.0
-    if mid.profile == "cap":
+    if mid.profile == "cap" and tip_cut == "normal":  # up to the mid-surface's tip edge,
+        # closed by the strip of its normals; signed: only differences of two sheets count
+        ua = mid.radius_parameter(v, 0.0, mid.a)
+        tip_vol, tip_area = _sheet_part(mid, e, v, wv, ua, panels, order)
+        tip_vol += _normal_strip_part(mid, e, v, wv, panels, order, u=ua)[0]
+    elif mid.profile == "cap":
         ua = mid.radius_parameter(v, e, mid.a)
         tip_vol, tip_area = _sheet_part(mid, e, v, wv, ua, panels, order)
         tip_vol = abs(tip_vol)

@@ -253,6 +253,9 @@ BAD_GEOMETRY = [
     ({"density": 0.0}, "geometry.density"),
     ({"clamp": "glued"}, "geometry.clamp"),
     ({"clamp": "normal", "profile": "tangent_torus"}, "geometry.clamp"),
+    ({"tip_cut": "round"}, "geometry.tip_cut"),
+    ({"tip_cut": "normal", "pillar": "soft"}, "geometry.tip_cut"),
+    ({"tip_cut": "normal", "tip_extra_thickness": 0.1}, "geometry.tip_cut"),
 ]
 
 
@@ -620,12 +623,16 @@ def test_cli_mesh_writes_outputs(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------
-# the normal clamp: the wall's section along the base circle's normals
-@pytest.mark.parametrize(("s", "variant"), [(0.0, "full"), (2.0, "half")])
-def test_normal_clamp_mesh_matches_its_exact_volumes(s, variant):
-    # The cut by the lofted normal surface against the exact offsets closed by the strip of
-    # normals: 1e-5 (measured: shell 1.7e-7 / 1.8e-6, cavity 8e-7 / 1.3e-6 at s = 0 / 2).
-    g = DomeGeometry(s=s, clamp="normal").validate()
+# the sections along the mid-surface's normals: the clamp (base circle) and the tip edge
+@pytest.mark.parametrize(
+    ("s", "variant", "clamp", "tip_cut"),
+    [(0.0, "full", "normal", "normal"), (2.0, "half", "normal", "vertical"),
+     (2.0, "half", "plane", "normal")],
+)  # fmt: skip
+def test_normal_sections_mesh_matches_their_exact_volumes(s, variant, clamp, tip_cut):
+    # The cuts by the lofted normal surfaces against the exact offsets closed by the strips of
+    # normals: 1e-5 (measured: shell <= 1.8e-6, tip <= 4.4e-6, cavity <= 1.4e-6).
+    g = DomeGeometry(s=s, clamp=clamp, tip_cut=tip_cut).validate()
     md, info = build_actuator_mesh(COMM, g, MeshOptions(size=0.5), variant)
     got = integrals(md, info)
     f = 2.0 if variant == "half" else 1.0
@@ -635,9 +642,10 @@ def test_normal_clamp_mesh_matches_its_exact_volumes(s, variant):
     # the wall term closes the cavity: V_walls - 1/3 int_wetted X.N = the exact cavity
     cavity = info["derived"]["rigid_wall_volume_term"] - f * got["bowl"]
     assert cavity == pytest.approx(g.cavity_volume(), rel=1e-5)
-    # the same wall as the plane clamp's, up to the two wedges' difference (0.01 %)
-    plane = DomeGeometry(s=s).validate()
-    assert g.shell_volume() == pytest.approx(plane.shell_volume(), rel=2e-4)
+    # the same wall and tip as the reference cuts', up to the wedges' differences (< 0.1 %)
+    reference = DomeGeometry(s=s).validate()  # plane clamp, vertical tip cut
+    assert g.shell_volume() == pytest.approx(reference.shell_volume(), rel=2e-4)
+    assert g.tip_volume() == pytest.approx(reference.tip_volume(), rel=1e-3)
     assert set(info["facet_tags"]) >= {"clamp", "wetted", "outer", "tip_top"}
     if s == 0.0:  # the concentric clamp face is the cone of normals through the centre
         rs = g.cap_sphere_radius()

@@ -210,17 +210,21 @@ def _stiffness_at_rest(comm, overrides, dv=0.05):
     return 1e4 * pb.cavity_pressure() / dv
 
 
-def test_the_clamp_section_is_part_of_the_shell_solid_difference(comm):
+def test_the_boundary_sections_are_part_of_the_shell_solid_difference(comm):
     # The dome's stiffness at rest (linear regime), mesh 0.5: the solid clamped along the base
     # circle's normals (the shell's clamp) is softer than the one clamped in the plane z = 0
-    # (measured -0.56 %; -0.66 % at mesh 0.25), and the shell is closer to it than to the
-    # plane-clamped solid (measured -0.96 % against -1.52 %; at s = 0: -1.15 % against
-    # -2.45 %). The rest is the shell model (and the tip's oblique cut, ~0.4 %).
+    # (measured -0.56 %; -0.66 % at mesh 0.25), its tip region cut along the normals (the
+    # shell's tip edge) softer again (-0.16 %), and the shell is closer to that solid of its
+    # own boundaries (measured -0.81 %) than to the reference solid (-1.52 %); the rest is
+    # the shell model.
     plane = _stiffness_at_rest(comm, [])
     normal = _stiffness_at_rest(comm, ["geometry.clamp=normal"])
+    sections = _stiffness_at_rest(comm, ["geometry.clamp=normal", "geometry.tip_cut=normal"])
     shell = _stiffness_at_rest(comm, ["model.formulation=shell"])
     assert normal / plane - 1.0 == pytest.approx(-0.0056, abs=0.002)
-    assert shell / normal - 1.0 == pytest.approx(-0.0096, abs=0.003)
+    assert sections / normal - 1.0 == pytest.approx(-0.0016, abs=0.001)
+    assert shell / sections - 1.0 == pytest.approx(-0.0081, abs=0.003)
+    assert shell / plane - 1.0 == pytest.approx(-0.0152, abs=0.003)
 
 
 def test_prisms_cut_into_conforming_tetrahedra():
@@ -252,6 +256,7 @@ def test_prisms_cut_into_conforming_tetrahedra():
         ("geometry.pillar=soft", "geometry.pillar"),
         ("model.thickness_points=7", "thickness_points"),
         ("geometry.clamp=plane", "geometry.clamp"),
+        ("geometry.tip_cut=vertical", "geometry.tip_cut"),
     ],
 )
 def test_a_shell_scene_outside_what_the_shell_offers_is_rejected(override, name):

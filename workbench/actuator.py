@@ -207,8 +207,12 @@ class ActuatorSettings:
         if formulation.kind == "shell":
             from geometry.midsurface import validate_midsurface
 
-            if "clamp" not in scene.get("geometry", {}):  # the shell's only clamp
-                geometry = replace(geometry, clamp="normal")
+            given = scene.get("geometry", {})  # the shell's only clamp and tip edge
+            geometry = replace(
+                geometry,
+                clamp=given.get("clamp", "normal"),
+                tip_cut=given.get("tip_cut", "normal"),
+            )
 
             validate_midsurface(geometry, mesh, variant)
             if mesh.layers != 1:
