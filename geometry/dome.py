@@ -28,7 +28,10 @@ Two mid-surface profiles (``DomeGeometry.profile``, see :mod:`geometry.shape`)::
    clamp plane. Cap: the patches are the mid-surface continued (same rational surface) up to
    z_c = t, and the layers are cut by z = 0 afterwards, because OCC extends an offset face
    past its basis surface only approximately (2.5e-4 mm off at the clamp otherwise). Either
-   way the clamp ring face is the shell's section by z = 0. Layers are differences/unions
+   way the clamp ring face is the shell's section by z = 0 (``clamp = "normal"``: the cap's
+   section along the mid-surface's normals at the base circle instead, a loft through
+   normal segments; ``tip_cut = "normal"`` cuts the tip region likewise, not by the cylinder
+   of step 3). Layers are differences/unions
    of these thick solids, so n layers need no element-size trick and 1 layer has no
    internal face.
 3. A cylinder r = d/2 around the tip axis splits every layer into the tip (own volume group)
@@ -48,10 +51,10 @@ Two mid-surface profiles (``DomeGeometry.profile``, see :mod:`geometry.shape`)::
 
 Physical groups (names and tags are module constants; facets are surfaces in 3D and curves in
 the meridian): cells ``shell`` (flank), ``tip`` (tip region), ``pillar`` (soft pillar only);
-facets ``clamp`` (section by z = 0), ``wetted`` (lower, convex face incl. the tip's lower
-face: the cavity surface), ``outer`` (upper, concave face, to the atmosphere; a thicker tip's
-step side), ``tip_top`` (the tip's upper face, flat for the torus, curved for the cap, where
-the pillar is glued), ``symmetry`` (y = 0, half variant), ``axis`` (r = 0, meridian),
+facets ``clamp`` (section by z = 0, or along the normals), ``wetted`` (lower, convex face incl.
+the tip's lower face: the cavity surface), ``outer`` (upper, concave face, to the atmosphere; a
+thicker tip's step side), ``tip_top`` (the tip's upper face, flat for the torus, curved for the
+cap, where the pillar is glued), ``symmetry`` (y = 0, half variant), ``axis`` (r = 0, meridian),
 ``pillar_surface`` (soft pillar's free surface).
 """
 
@@ -301,7 +304,7 @@ def _tip_top_faces(g: DomeGeometry, tip_vols: list[int], radius: float) -> list[
 
 
 NORMAL_SECTIONS = 33
-"""Normal segments a half through which the normal clamp's cutting surface is lofted."""
+"""Normal segments a half through which each cutting surface of a normal section is lofted."""
 
 
 def _near_base_circle(g: DomeGeometry, X: np.ndarray, dim: int) -> np.ndarray:
@@ -310,10 +313,10 @@ def _near_base_circle(g: DomeGeometry, X: np.ndarray, dim: int) -> np.ndarray:
     return np.hypot(r - g.R, z) < 0.8 * g.t
 
 
-def _on_tip_edge(g: DomeGeometry, X: np.ndarray, r: np.ndarray) -> bool:
-    """Whether the points of a curve (3D) lie on the tip region's edge (r: to the tip axis)."""
+def _on_tip_edge(g: DomeGeometry, r: np.ndarray, z: np.ndarray) -> bool:
+    """Whether points (distance r from the tip axis, height z) lie on the tip region's edge."""
     if g.tip_cut == "normal":  # the section along the normals: within t/2 of the mid edge
-        return bool(np.all(np.abs(r - g.a) < 0.6 * g.t) and np.all(X[:, 2] < -0.5 * g.h))
+        return bool(np.all(np.abs(r - g.a) < 0.6 * g.t) and np.all(z < -0.5 * g.h))
     return bool(np.all(np.abs(r - g.a) < 1e-6 * g.D))
 
 
@@ -561,12 +564,12 @@ def _size_fields(g: DomeGeometry, m: MeshOptions, dim: int) -> None:
         for _, c in gmsh.model.getEntities(1):
             pts = np.asarray(gmsh.model.getValue(1, c, list(_curve_params(c)))).reshape(-1, 3)
             r = np.hypot(pts[:, 0] - g.s, pts[:, 1])
-            if _on_clamp(g, pts, 2) or _on_tip_edge(g, pts, r):
+            if _on_clamp(g, pts, 2) or _on_tip_edge(g, r, pts[:, 2]):
                 picked.append(c)
     else:
         for _, c in gmsh.model.getEntities(0):
             x = np.asarray(gmsh.model.getValue(0, c, []))
-            if _on_clamp(g, x[None, :], 1) or abs(x[0] - g.a) < 1e-6 * g.D:
+            if _on_clamp(g, x[None, :], 1) or _on_tip_edge(g, x[:1], x[1:2]):
                 picked.append(c)
     f = gmsh.model.mesh.field
     dist = f.add("Distance")
