@@ -92,7 +92,8 @@ class DomeGeometry:
             (cap profile: the section along the mid-surface's normals at the base circle, the
             clamped edge of a shell model such as the paper's S4R one; the mid-surface model's
             only clamp). The two differ by the wedges between them (t/2 cot of the flank's
-            angle to the plane, each side); the plane one is the stiffer (README "Clamp").
+            angle to the plane, each side); the plane one is the stiffer (README "The clamp and
+            the tip edge").
         tip_cut: The section that bounds the (stiffened) tip region: ``"vertical"`` (default:
             the cylinder r = d/2 about the tip axis, under the vertical pillar) or ``"normal"``
             (cap, rigid pillar, no extra tip thickness: the section along the mid-surface's

@@ -410,7 +410,9 @@ def sheet_integrals(
     For the cap profile the same integrals over the part of the sheet inside the tip cylinder
     (distance < a from the tip axis; u < u_a(v), :meth:`MidSurface.radius_parameter`) are
     returned as ``tip_volume`` / ``tip_area`` (the tip region's share; 0 for the torus, whose
-    sheet starts at the tip edge).
+    sheet starts at the tip edge). ``tip_cut = "normal"``: over the part inside the
+    mid-surface's curve at distance a, closed by the strip of its normals, and signed (only the
+    difference of the two sheets' values, the tip's material volume, is meaningful).
 
     Returns:
         ``{"volume", "area", "tip_volume", "tip_area", "strip_flux", "edge_radius_max",
@@ -428,15 +430,14 @@ def sheet_integrals(
         strip_flux *= -np.sign(vol)  # normal out of the side away from the bowl
     vol = abs(vol)
     tip_vol = tip_area = 0.0
-    if mid.profile == "cap" and tip_cut == "normal":  # up to the mid-surface's tip edge,
-        # closed by the strip of its normals; signed: only differences of two sheets count
-        ua = mid.radius_parameter(v, 0.0, mid.a)
+    if mid.profile == "cap":
+        normal = tip_cut == "normal"  # up to the mid-surface's tip edge (else the sheet's own)
+        ua = mid.radius_parameter(v, 0.0 if normal else e, mid.a)
         tip_vol, tip_area = _sheet_part(mid, e, v, wv, ua, panels, order)
-        tip_vol += _normal_strip_part(mid, e, v, wv, panels, order, u=ua)[0]
-    elif mid.profile == "cap":
-        ua = mid.radius_parameter(v, e, mid.a)
-        tip_vol, tip_area = _sheet_part(mid, e, v, wv, ua, panels, order)
-        tip_vol = abs(tip_vol)
+        if normal:  # closed by the strip of its normals; signed: only two sheets' difference
+            tip_vol += _normal_strip_part(mid, e, v, wv, panels, order, u=ua)[0]
+        else:
+            tip_vol = abs(tip_vol)
     edge = mid.offset_point(utop, v, e)
     r_edge = np.hypot(edge[..., 0], edge[..., 1])
     return {
