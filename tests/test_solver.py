@@ -139,6 +139,40 @@ def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
     assert failed[True] <= 0.5 * failed[False]
 
 
+def test_towards_a_fold_no_step_returns_to_a_control_that_failed(comm, monkeypatch):
+    # Pressure control of the sphere with the fold guard, Newton made to fail above
+    # p = 0.105 mu (a limit the guard cannot predict: it sees the true maximum 0.118 mu ahead).
+    # Every solve's target and outcome is logged: after a failure, no step goes back to (or
+    # past) a control that failed while more than 2 min_step are left (the code before this
+    # rule tried 0.106211 twice in a row, 13 failures in 27 solves against 8 in 18), and the
+    # stop is within min_step of the limit.
+    wall, attempts = 0.105, []
+    solve_at = PathFollower._solve_at
+
+    def walled(self, control, target, guess):
+        ok, result, wall_time = solve_at(self, control, target, guess)
+        if target > wall:
+            ok, result.reason = False, "no equilibrium above the wall"
+        attempts.append((target, ok))
+        return ok, result, wall_time
+
+    monkeypatch.setattr(PathFollower, "_solve_at", walled)
+    case = SphereCase(size=0.4, control="pressure", pressure_ratio=1.1, steps=11)
+    r = run_sphere(comm, case, step_settings=StepSettings(fold_guard=True), show_progress=False)
+    min_step = 1e-3 * r["pressure_maximum_exact"] * 1.1 / 11
+    assert r["status"] == "stopped"
+    assert wall - min_step < r["pressure"][-1] <= wall
+    c, failed = 0.0, math.inf
+    for target, ok in attempts:
+        if failed - c > 2.0 * min_step:
+            assert target < failed, (target, failed, c)
+        if ok:
+            c = target
+        else:
+            failed = min(failed, target)
+    assert sum(not ok for _, ok in attempts) <= 10
+
+
 def test_a_solver_failure_on_a_smooth_branch_is_not_called_a_limit_point(comm):
     # Volume control of the sphere (no limit point): past V = 1.25 V0 Newton is given a
     # tolerance it cannot reach, so every further step fails down to the minimum step. The stop

@@ -48,6 +48,11 @@ METRICS = ("stiffness", "elastic", "mass")
 # localisation on a too coarse mesh) pushed sigma to 1e10 in ~100 steps of ~1e-4 mm each.
 STUCK_SHIFT = 100.0
 RECENT_STEPS = 10  # a stuck flow's motion is measured over this many accepted steps
+# A pseudo-time step whose Newton needs more fresh Jacobians is rejected (sigma raised): with
+# sigma below the negative curvature of the state it leaves, the step problem is not convex and
+# Newton fails whatever it is given; at the solver's fail-fast limit of 5 each such rejection
+# cost 5-6 LUs, about half of a snap's (measured: README "Snaps: the cost of a relaxation").
+STEP_JACOBIANS = 3
 
 
 @dataclass
@@ -326,6 +331,7 @@ def relax(
     # device), so the descent test starts with the second.
     pi_k = math.inf
     velocity = None  # u_k - u_{k-1} of the last accepted step (full local array)
+    rejected_in_row = 0
     snes = problem.system.snes
     tolerances = snes.getTolerances()
 
@@ -356,7 +362,13 @@ def relax(
             guess[:n] = centre[:n]
             problem.set_state(guess)
         problem.invalidate()
-        result = problem.solve()
+        budget = system.max_jacobians
+        if system.reuse_ratio > 0.0:  # (plain Newton: a Jacobian per iteration, no tightening)
+            system.max_jacobians = min(budget or STEP_JACOBIANS, STEP_JACOBIANS)
+        try:
+            result = problem.solve()
+        finally:
+            system.max_jacobians = budget
         ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
         pi_new = energy() if ok else math.inf
         # Minimizing movement: Pi(u_{k+1}) + sigma/2 |du|_M^2 <= Pi(u_k); a rise (beyond
@@ -371,7 +383,12 @@ def relax(
             problem.set_state(x_k)
             floor = max(floor, 2.0 * sigma)
             sigma *= 3.0
-            velocity = None  # start the motion afresh
+            rejected_in_row += 1
+            if rejected_in_row > 1:
+                # The motion is kept over one rejection (sigma was too small for the step, the
+                # direction was right: escaping a fold, the negative curvature grows as the
+                # shell moves and every other step is rejected); two in a row start it afresh.
+                velocity = None
             if sigma > STUCK_SHIFT:
                 message = f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); " + (
                     f"over its last {len(recent) - 1} accepted steps the flow's "
@@ -394,6 +411,7 @@ def relax(
             f"{result.extra.get('jacobians', '-')} LUs",
         )
         pi_k = pi_new
+        rejected_in_row = 0
         velocity = problem.state.x.array[:n_local] - local_k
         recent.append(problem.get_state())
         stop = abort() if abort is not None else None

@@ -255,6 +255,7 @@ class PathFollower:
         history = [(c, pb.get_state())]
         arcs = [0.0]  # arc length (mm, displacement travelled) of the states in history
         crossing = False  # the step that decides whether a predicted fold is there
+        failed_at = None  # the control of the last failed step ahead (no equilibrium found)
         bar = progress(self.comm, len(targets), f"{control.name} control", self.show_progress)
         for target in targets:
             while abs(target - c) > 1e-12 * max(1.0, abs(target)):
@@ -275,6 +276,18 @@ class PathFollower:
                         # Grow back from here if the fold was not there: the predictor's
                         # history is spaced like this step.
                         step = abs(dc)
+                room = math.inf if failed_at is None else direction * (failed_at - c)
+                if (
+                    fold is not None
+                    and not crossing
+                    and room > 2.0 * min_step
+                    and abs(dc) > s.fold_approach * room
+                ):
+                    # Towards a fold, a step does not return to a control where one failed
+                    # (Newton found no equilibrium there): it goes fold_approach of the way,
+                    # and a failure halves that.
+                    dc = direction * s.fold_approach * room
+                    step = abs(dc)
                 if fold is not None and not crossing and abs(dc) < remaining:
                     # Near a fold the state is smooth in s, not in c (x ~ sqrt(c_fold - c)).
                     states = list(zip(arcs, (h[1] for h in history), strict=True))
@@ -302,6 +315,8 @@ class PathFollower:
                         )
                 if ok:
                     c += dc
+                    if failed_at is not None and direction * (failed_at - c) <= 0.0:
+                        failed_at = None
                     x_new = pb.get_state()
                     travelled = pb.max_displacement_change(x_new, history[-1][1])
                     arcs = [*arcs[-2:], arcs[-1] + travelled]
@@ -316,6 +331,7 @@ class PathFollower:
                         return path
                     continue
                 pb.set_state(history[-1][1])
+                failed_at = c + dc
                 control.target = c
                 step *= s.cut
                 info(
