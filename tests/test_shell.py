@@ -248,6 +248,48 @@ def test_prisms_cut_into_conforming_tetrahedra():
     assert sum(1 for v in faces.values() if v == 2) == 2 + 2 * 2
 
 
+def test_the_half_shells_section_is_its_thickness_times_the_meridian():
+    # The frames draw the shell as prisms between its faces X +- t/2 N. A half model's nodal
+    # normal on the mirror plane is averaged over one side's cells and leans out of the plane
+    # (its y up to 5e-3 at mesh 0.5), which put the faces' vertices off y = 0 and made the
+    # section y = 0 a jagged cut of those prisms (its area 1.3 % short of t x the meridian's
+    # length at rest, 2.1 % over at mid-cycle). The faces on the plane are kept in it: y = 0
+    # (to round-off) at rest and deformed, and the section's area is t x the meridian's length
+    # (measured -0.09 %; tolerance 0.3 %).
+    import pyvista as pv
+
+    from postprocess.render import mirror_half
+
+    settings = ActuatorSettings.from_scene(
+        load_scene(SCENE, ["mesh.size=0.5", "model.formulation=shell", "stability.mirror=false"])
+    )
+    model = ActuatorModel(MPI.COMM_SELF, settings)
+    model.store_frame()
+    pb = model.problem
+    pb.control.target = pb.cavity_volume() + 2.0
+    assert pb.solve().converged
+    model.store_frame()
+    coords, tets = model.frame_mesh()
+    frames = model.frame_displacements()
+    n = len(coords) // 2
+    mid = 0.5 * (coords[:n] + coords[n:])
+    plane = np.abs(mid[:, 1]) < 1e-9
+    assert plane.sum() > 10
+    faces = np.concatenate([plane, plane])
+    assert np.abs(coords[faces, 1]).max() < 1e-12
+    assert np.abs((coords + frames[1])[faces, 1]).max() < 1e-12
+    assert np.abs(frames[1]).max() > 0.01  # deformed (mm)
+    meridian = mid[plane][np.argsort(mid[plane, 0])]
+    length = np.linalg.norm(np.diff(meridian, axis=0), axis=1).sum()
+    x, c, _ = mirror_half(coords, tets)
+    eps = 1e-7 * float(np.ptp(x, axis=0).max())
+    cut = pv.UnstructuredGrid({pv.CellType.TETRA: c}, x).slice(
+        normal=(0.0, 1.0, 0.0), origin=(0.0, eps, 0.0)
+    )
+    area = cut.compute_cell_sizes(length=False, volume=False)["Area"].sum()
+    assert area == pytest.approx(settings.geometry.t * length, rel=3e-3)
+
+
 @pytest.mark.parametrize(
     "override, name",
     [
