@@ -791,6 +791,8 @@ _MIRRORED_NODE_ORDER = {
     11: [0, 2, 1, 3, 6, 5, 4, 7, 9, 8],  # tet10
     2: [0, 2, 1],  # tri3
     9: [0, 2, 1, 5, 4, 3],  # tri6 (edge nodes 3-5 on edges 01 12 20)
+    1: [0, 1],  # line2 (the facets of a mirrored surface mesh)
+    8: [0, 1, 2],  # line3
 }
 
 

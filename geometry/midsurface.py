@@ -30,6 +30,7 @@ from geometry.dome import (
     SHELL,
     SYMMETRY,
     TIP,
+    _mirror_half_model,
     _patch,
     _remove_orphans,
     _size_fields,
@@ -71,7 +72,26 @@ def validate_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str)
 
 
 def build_midsurface_model(geometry: DomeGeometry, mesh: MeshOptions, variant: str) -> dict:
-    """Build and mesh the mid-surface in the current gmsh session; return an info dict."""
+    """Build and mesh the mid-surface in the current gmsh session; return an info dict.
+
+    The full variant with ``mesh.mirror`` (the scene's default) is the half's mesh plus its
+    mirror image, as the solid's (:func:`geometry.dome._mirror_half_model`): a mirror-symmetric
+    mesh, which the mirror follower's state map needs.
+    """
+    if variant != "full" or not mesh.mirror:
+        return _mesh_midsurface(geometry, mesh, variant)
+    info = _mesh_midsurface(geometry, mesh, "half")
+    t0 = time.perf_counter()
+    _mirror_half_model(2)
+    info["facet_tags"].pop("symmetry", None)
+    info.update(variant="full", mirrored=True, quality=quality_report(2, raise_on_invalid=True))
+    info["timing"]["mirror"] = time.perf_counter() - t0
+    info["timing"]["total"] += info["timing"]["mirror"]
+    return info
+
+
+def _mesh_midsurface(geometry: DomeGeometry, mesh: MeshOptions, variant: str) -> dict:
+    """The mid-surface of the variant meshed freely (the full one without a mirror plane)."""
     t0 = time.perf_counter()
     g = geometry
     occ = gmsh.model.occ
