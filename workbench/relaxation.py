@@ -51,7 +51,7 @@ RECENT_STEPS = 10  # a stuck flow's motion is measured over this many accepted s
 # A pseudo-time step whose Newton needs more fresh Jacobians is rejected (sigma raised): with
 # sigma below the negative curvature of the state it leaves, the step problem is not convex and
 # Newton fails whatever it is given; at the solver's fail-fast limit of 5 each such rejection
-# cost 5-6 LUs, about half of a snap's (measured: README "Snaps: the cost of a relaxation").
+# cost 5-6 LUs, about half of a snap's (measured: README "Speed: the actuator scene").
 STEP_JACOBIANS = 3
 
 
