@@ -286,23 +286,18 @@ def test_half_model_equals_the_mirrored_full_model_on_the_symmetric_branch():
 
 
 @pytest.mark.mpi
-def test_mirror_map_carries_states_between_the_half_and_the_full_model():
+def test_mirror_map_carries_states_between_the_half_and_the_full_model(mirror_map_check):
     # The mirror follower's map (workbench.mirror), on 1 rank and under mpirun -n 2 (the two
     # models partitioned independently): the half state extended by the mirror is the full
     # model's solution, the full state restricted to y >= 0 is the half model's, and the
     # symmetric state has no antisymmetric part, all to solver tolerance (measured 6e-14 mm;
     # bound 1e-10 mm, the largest displacement is 0.2 mm); a bump of 1e-3 mm on y < 0 is an
     # antisymmetric part of 0.5e-3 mm, to round-off.
-    from workbench.mirror import MirrorMap, owned_dof_coordinates
+    from workbench.mirror import owned_dof_coordinates
 
     half, mirrored = _inflate("half", True, [4.0]), _inflate("full", True, [4.0])
     pb_half, pb_full = half["model"].problem, mirrored["model"].problem
-    mirror_map = MirrorMap(MPI.COMM_WORLD, pb_half, pb_full)
-    x_half, x_full = pb_half.get_state(), pb_full.get_state()
-    assert pb_full.max_displacement(x_full) > 0.1
-    assert pb_full.max_displacement(mirror_map.extend(x_half) - x_full) < 1e-10
-    assert pb_half.max_displacement(mirror_map.restrict(x_full) - x_half) < 1e-10
-    assert mirror_map.asymmetry(x_full) < 1e-10
+    mirror_map, x_full = mirror_map_check(pb_half, pb_full, 1e-10, 1e-10, 0.1)
     n = pb_full.system.n_owned
     coords, kind = owned_dof_coordinates(pb_full)
     bump = np.zeros_like(x_full)

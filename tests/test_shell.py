@@ -248,7 +248,9 @@ def test_prisms_cut_into_conforming_tetrahedra():
     assert sum(1 for v in faces.values() if v == 2) == 2 + 2 * 2
 
 
-def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model():
+def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model(
+    mirror_map_check,
+):
     # The full shell with mesh.mirror is the half's mesh plus its mirror image (it was meshed
     # freely, so the mirror follower stopped: "1515 dofs of the full model have no counterpart
     # in the half model"). Both inflated by 2 mm^3 from rest: the half state extended by the
@@ -257,7 +259,6 @@ def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model
     # displacement of 0.10 mm, the pressures 2.2e-7 apart; bounds 1e-6 mm, 2e-6), and the full
     # state has no antisymmetric part (measured 6e-16 mm, bound 1e-12).
     from workbench.cavity import VolumeControl as Volume
-    from workbench.mirror import MirrorMap
 
     models = {}
     for variant in ("half", "full"):
@@ -278,12 +279,7 @@ def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model
         models[variant] = pb
     half, full = models["half"], models["full"]
     assert full.cavity_pressure() == pytest.approx(half.cavity_pressure(), rel=2e-6)
-    mirror_map = MirrorMap(MPI.COMM_WORLD, half, full)
-    x_half, x_full = half.get_state(), full.get_state()
-    assert full.max_displacement(x_full) > 0.05
-    assert full.max_displacement(mirror_map.extend(x_half) - x_full) < 1e-6
-    assert half.max_displacement(mirror_map.restrict(x_full) - x_half) < 1e-6
-    assert mirror_map.asymmetry(x_full) < 1e-12
+    mirror_map_check(half, full, 1e-6, 1e-12, 0.05)
 
 
 def test_the_half_shells_section_is_its_thickness_times_the_meridian():
