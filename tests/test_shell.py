@@ -105,6 +105,7 @@ def _sphere_pressures(comm, R, t, stretches):
     mesh = _surface_mesh(comm, lambda: _octant(R, 0.15))
     # symmetry planes: the normal displacement and (the exact solution has none) the rotation
     planes = [(11, [0, 3, 4]), (12, [1, 3, 4]), (13, [2, 3, 4])]
+    normals = {11: (1.0, 0.0, 0.0), 12: (0.0, 1.0, 0.0), 13: (0.0, 0.0, 1.0)}
     v0 = 4.0 / 3.0 * math.pi * A**3
     pb = _shell(
         comm,
@@ -115,6 +116,7 @@ def _sphere_pressures(comm, R, t, stretches):
         frame_axis=(1.0, 1.0, -1.0),  # never parallel to the octant's normals
         symmetry_factor=8.0,
         rest_volume=v0,
+        symmetry_planes=normals,
         name="shell_sphere",
     )
     assert pb.cavity_volume() == pytest.approx(v0, rel=1e-12)
@@ -172,6 +174,7 @@ def test_the_dome_inflates_as_the_converged_solid(comm):
         [(CLAMP, [0, 1, 2, 3, 4]), (SYMMETRY, [1, 3])],
         VolumeControl(0.0),
         rest_volume=info["derived"]["cavity_volume"],
+        symmetry_planes={SYMMETRY: (0.0, 1.0, 0.0)},
         symmetry_factor=2.0,
         cell_tags=md.cell_tags,
         region_stiffness={TIP: settings.tip_stiffness},
@@ -253,11 +256,13 @@ def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model
 ):
     # The full shell with mesh.mirror is the half's mesh plus its mirror image (it was meshed
     # freely, so the mirror follower stopped: "1515 dofs of the full model have no counterpart
-    # in the half model"). Both inflated by 2 mm^3 from rest: the half state extended by the
-    # mirror (u_y and theta_1 odd) is the full model's solution and the full state restricted
-    # is the half's, to the two solves' tolerance (measured 1.5e-7 mm of a largest
-    # displacement of 0.10 mm, the pressures 2.2e-7 apart; bounds 1e-6 mm, 2e-6), and the full
-    # state has no antisymmetric part (measured 6e-16 mm, bound 1e-12).
+    # in the half model"). Both inflated by 2 mm^3 from rest, solved tightly: the half state
+    # extended by the mirror (u_y and theta_1 odd) is the full model's solution and the full
+    # state restricted is the half's (measured 3.4e-14 mm of a largest displacement of
+    # 0.10 mm, the pressures 1.5e-13 apart; bounds 1e-11). That needs the half model's normal
+    # on the mirror plane kept in it (it was one side's average, leaning out by up to 5e-3:
+    # 1.4e-7 mm, 1.7e-7 in pressure). The full state has no antisymmetric part (measured
+    # 7e-16 mm, bound 1e-12).
     from workbench.cavity import VolumeControl as Volume
 
     models = {}
@@ -269,6 +274,8 @@ def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model
                     "mesh.size=0.5",
                     "model.formulation=shell",
                     "stability.mirror=false",
+                    "solver.petsc.snes_atol=1e-13",
+                    "solver.petsc.snes_rtol=1e-13",
                     f"model.variant={variant}",
                 ],
             )
@@ -278,17 +285,18 @@ def test_the_mirror_map_carries_shell_states_between_the_half_and_the_full_model
         assert pb.solve().converged
         models[variant] = pb
     half, full = models["half"], models["full"]
-    assert full.cavity_pressure() == pytest.approx(half.cavity_pressure(), rel=2e-6)
-    mirror_map_check(half, full, 1e-6, 1e-12, 0.05)
+    assert full.cavity_pressure() == pytest.approx(half.cavity_pressure(), rel=1e-11)
+    mirror_map_check(half, full, 1e-11, 1e-12, 0.05)
 
 
 def test_the_half_shells_section_is_its_thickness_times_the_meridian():
     # The frames draw the shell as prisms between its faces X +- t/2 N. A half model's nodal
-    # normal on the mirror plane is averaged over one side's cells and leans out of the plane
-    # (its y up to 5e-3 at mesh 0.5), which put the faces' vertices off y = 0 and made the
-    # section y = 0 a jagged cut of those prisms (its area 1.3 % short of t x the meridian's
-    # length at rest, 2.1 % over at mid-cycle). The faces on the plane are kept in it: y = 0
-    # (to round-off) at rest and deformed, and the section's area is t x the meridian's length
+    # normal on the mirror plane was the average over one side's cells and leaned out of the
+    # plane (its y up to 5e-3 at mesh 0.5), which put the faces' vertices off y = 0 and made
+    # the section y = 0 a jagged cut of those prisms (its area 1.3 % short of t x the
+    # meridian's length at rest, 2.1 % over at mid-cycle). The normal is kept in the plane
+    # (director_frame's symmetry_planes), so are the director and the faces: y = 0 (to
+    # round-off) at rest and deformed, and the section's area is t x the meridian's length
     # (measured -0.09 %; tolerance 0.3 %).
     import pyvista as pv
 
@@ -304,7 +312,7 @@ def test_the_half_shells_section_is_its_thickness_times_the_meridian():
     assert pb.solve().converged
     model.store_frame()
     coords, tets = model.frame_mesh()
-    frames = model.frame_displacements()
+    frames = np.array(model._frames)
     n = len(coords) // 2
     mid = 0.5 * (coords[:n] + coords[n:])
     plane = np.abs(mid[:, 1]) < 1e-9

@@ -413,6 +413,7 @@ class ActuatorModel:
                     thickness_points=settings.formulation.thickness_points,
                     quadrature_degree=settings.formulation.quadrature_degree or 4,
                     rest_volume=self.mesh_info["derived"]["cavity_volume"],
+                    symmetry_planes={SYMMETRY: (0.0, 1.0, 0.0)} if half else None,
                     **common,
                 )
             return CavityProblem(
@@ -514,7 +515,6 @@ class ActuatorModel:
         self._cauchy_green = [fem.Expression(Fk.T * Fk, points, comm=comm) for Fk in faces]
         self._stretch_X = fem.Expression(X, points, comm=comm).eval(mesh, self._shell_cells)
         self._frames: list[np.ndarray] = []
-        self._frame_plane: np.ndarray | None = None  # the shell's face vertices on y = 0
         self._p1 = None
 
     def enable_jacobian_reuse(self) -> None:
@@ -655,30 +655,9 @@ class ActuatorModel:
         if not self.is_shell:
             return out, cells
         normal = normals[0]
-        if self.settings.variant == "half":
-            # The faces of the vertices on the mirror plane lie in it: their nodal normal,
-            # averaged over one side's cells only, leans out of it by O(h^2) (its y up to
-            # 5e-3 at mesh 0.5), and the section y = 0 cut those prisms at random depths.
-            scale = max(float(np.ptp(out, axis=0).max()), 1.0)
-            plane = np.abs(out[:, 1]) <= 1e-9 * scale
-            normal = normal.copy()
-            normal[plane, 1] = 0.0
-            normal /= np.linalg.norm(normal, axis=1)[:, None]
-            self._frame_plane = np.concatenate([plane, plane])
         half = 0.5 * self.settings.geometry.t
         total = imap.size_global
         return np.vstack([out - half * normal, out + half * normal]), prisms_to_tets(cells, total)
-
-    def frame_displacements(self) -> np.ndarray:
-        """The stored frames (rank 0), after :meth:`frame_mesh`: (state, vertex, 3).
-
-        A half shell's face vertices on the mirror plane stay in it (u_y = 0 there, and the
-        director's lean out of it is the nodal normal's, above).
-        """
-        frames = np.array(self._frames)
-        if self._frame_plane is not None:
-            frames[:, self._frame_plane, 1] = 0.0
-        return frames
 
 
 def prisms_to_tets(triangles: np.ndarray, offset: int) -> np.ndarray:
@@ -1329,7 +1308,7 @@ def write_results(comm: MPI.Comm, result: dict, summary: dict, scene: dict, out:
             {
                 "coordinates": (("vertex", "xyz"), coords),
                 "cells": (("cell", "corner"), cells.astype(np.int64)),
-                "displacement": (("step", "vertex", "xyz"), model.frame_displacements()),
+                "displacement": (("step", "vertex", "xyz"), np.array(model._frames)),
                 "cavity_volume": ("step", a["cavity_volume"]),
                 "pressure_mbar": ("step", a["pressure"] / MBAR),
             },

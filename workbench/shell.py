@@ -40,7 +40,7 @@ system, the devices, the QoIs) is :class:`workbench.problem.CavityProblem`'s.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import basix.ufl
 import numpy as np
@@ -70,7 +70,10 @@ def _unit_cell_normal(mesh):
 
 
 def director_frame(
-    space, orientation: Callable[[np.ndarray], np.ndarray], frame_axis=(0.0, 1.0, 0.0)
+    space,
+    orientation: Callable[[np.ndarray], np.ndarray],
+    frame_axis=(0.0, 1.0, 0.0),
+    symmetry_planes: list[tuple[np.ndarray, Sequence[float]]] = (),
 ):
     """Nodal unit normal N and tangent frame T1, T2 of the mesh's surface (P2 Functions).
 
@@ -80,6 +83,11 @@ def director_frame(
             normal is flipped to it at the cell's first node; the dome: towards its concave side).
         frame_axis: a in T1 = a x N / |a x N|; must not be parallel to N anywhere (a symmetry
             plane's normal: there T2 = a, and theta_1 = 0 keeps d in the plane).
+        symmetry_planes: ``[(facets, plane normal), ...]``: the model's edges (local facet
+            indices) on each of its symmetry planes. There N is the average over one side's
+            cells only, which leans out of the plane by O(h^2); it is projected into it, so
+            that N is the mirrored full model's normal (the two sides' average) and d stays in
+            the plane.
 
     Raises:
         ValueError: a is (nearly) parallel to N somewhere (|a x N| < 0.1).
@@ -100,6 +108,13 @@ def director_frame(
     acc = N.x.array.reshape(-1, 3)
     np.add.at(acc, space.dofmap.list[:num_cells].ravel(), nc.reshape(-1, 3))
     N.x.scatter_reverse(la.InsertMode.add)
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, mesh.topology.dim)
+    for facets, plane_normal in symmetry_planes:
+        # N - (N . m) m on the plane's nodes (m its unit normal; remote: every owner finds its)
+        m = np.asarray(plane_normal, dtype=float) / np.linalg.norm(plane_normal)
+        nodes = fem.locate_dofs_topological(space, fdim, np.asarray(facets, dtype=np.int32))
+        acc[nodes] -= np.outer(acc[nodes] @ m, m)
     acc /= np.linalg.norm(acc, axis=1)[:, None]
     N.x.scatter_forward()
     acc = N.x.array.reshape(-1, 3)
@@ -135,6 +150,8 @@ class ShellCavityProblem(CavityProblem):
         quadrature_degree: In-plane quadrature degree.
         rest_volume: The cavity's volume at rest (mm^3, the whole device): sets the constant
             of the volume (else ``wall_volume``, as for the solid, added to V_mid).
+        symmetry_planes: ``{facet_tag: plane normal}``: the model's symmetry planes (the
+            normal N is kept in them: :func:`director_frame`).
 
     Dirichlet components: 0, 1, 2 the displacement's, 3, 4 theta_1, theta_2 (a clamp: all
     five; a symmetry plane with normal a = frame_axis: the normal displacement and theta_1).
@@ -159,9 +176,11 @@ class ShellCavityProblem(CavityProblem):
         thickness_points: int = 3,
         quadrature_degree: int = 4,
         rest_volume: float | None = None,
+        symmetry_planes: dict[int, Sequence[float]] | None = None,
         **kwargs,
     ):
         self.thickness = float(thickness)
+        self.symmetry_planes = dict(symmetry_planes or {})
         self._orientation = orientation
         self.wetted_side = int(wetted_side)
         self.frame_axis = frame_axis
@@ -185,7 +204,8 @@ class ShellCavityProblem(CavityProblem):
         parent = np.asarray(space.sub(0).collapse()[1])
         self.displacement_dofs_owned = parent[parent < n_owned]
         V3, _ = space.sub(0).collapse()
-        N, T1, T2 = director_frame(V3, self._orientation, self.frame_axis)
+        planes = [(facet_tags.find(tag), m) for tag, m in self.symmetry_planes.items()]
+        N, T1, T2 = director_frame(V3, self._orientation, self.frame_axis, planes)
         self.normal = N
         self.state = fem.Function(space, name="state")
         u, theta = ufl.split(self.state)
