@@ -65,6 +65,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -719,22 +720,12 @@ def build_dome_model(
         info = build_dome_model(
             perfect, mesh, "half" if mesh.mirror else "full", validate_first=False
         )
-        t0 = time.perf_counter()
-        if mesh.mirror:
-            _mirror_half_model(info["gdim"])
-            info["cad_volumes"] = {k: 2 * n for k, n in info["cad_volumes"].items()}
-            info["facet_tags"].pop("symmetry", None)
-        if geometry.imperfection:
-            _shear_nodes(geometry)
-        info.update(
-            variant="full",
-            mirrored=mesh.mirror,
-            geometry=geometry.to_dict(),
-            derived=geometry.derived(),
-            quality=quality_report(info["gdim"], raise_on_invalid=True),
+        finish_full_model(
+            info,
+            mesh.mirror,
+            (lambda: _shear_nodes(geometry)) if geometry.imperfection else None,
         )
-        info["timing"]["mirror"] = time.perf_counter() - t0
-        info["timing"]["total"] += info["timing"]["mirror"]
+        info.update(geometry=geometry.to_dict(), derived=geometry.derived())
         if msh_path is not None:
             gmsh.write(str(msh_path))
         return info
@@ -794,6 +785,30 @@ _MIRRORED_NODE_ORDER = {
     1: [0, 1],  # line2 (the facets of a mirrored surface mesh)
     8: [0, 1, 2],  # line3
 }
+
+
+def finish_full_model(info: dict, mirror: bool, deform: Callable[[], None] | None = None) -> None:
+    """Turn the model in the gmsh session into the full variant; update its info in place.
+
+    Args:
+        info: The session model's info dict (``gdim``, ``tdim`` if not ``gdim``, groups,
+            ``timing``); with ``mirror``, of the half model.
+        mirror: Add the half model's mirror image (:func:`_mirror_half_model`): the groups
+            lose "symmetry", the CAD volumes double.
+        deform: Then move the nodes (the solid's imperfection shear), timed with the mirror.
+    """
+    t0 = time.perf_counter()
+    dim = info.get("tdim", info["gdim"])
+    if mirror:
+        _mirror_half_model(dim)
+        if "cad_volumes" in info:
+            info["cad_volumes"] = {k: 2 * n for k, n in info["cad_volumes"].items()}
+        info["facet_tags"].pop("symmetry", None)
+    if deform is not None:
+        deform()
+    info.update(variant="full", mirrored=mirror, quality=quality_report(dim, raise_on_invalid=True))
+    info["timing"]["mirror"] = time.perf_counter() - t0
+    info["timing"]["total"] += info["timing"]["mirror"]
 
 
 def _mirror_half_model(dim: int) -> None:

@@ -30,10 +30,10 @@ from geometry.dome import (
     SHELL,
     SYMMETRY,
     TIP,
-    _mirror_half_model,
     _patch,
     _remove_orphans,
     _size_fields,
+    finish_full_model,
     validate,
 )
 from geometry.params import DomeGeometry, MeshOptions, SettingsError
@@ -75,18 +75,13 @@ def build_midsurface_model(geometry: DomeGeometry, mesh: MeshOptions, variant: s
     """Build and mesh the mid-surface in the current gmsh session; return an info dict.
 
     The full variant with ``mesh.mirror`` (the scene's default) is the half's mesh plus its
-    mirror image, as the solid's (:func:`geometry.dome._mirror_half_model`): a mirror-symmetric
+    mirror image, as the solid's (:func:`geometry.dome.finish_full_model`): a mirror-symmetric
     mesh, which the mirror follower's state map needs.
     """
     if variant != "full" or not mesh.mirror:
         return _mesh_midsurface(geometry, mesh, variant)
     info = _mesh_midsurface(geometry, mesh, "half")
-    t0 = time.perf_counter()
-    _mirror_half_model(2)
-    info["facet_tags"].pop("symmetry", None)
-    info.update(variant="full", mirrored=True, quality=quality_report(2, raise_on_invalid=True))
-    info["timing"]["mirror"] = time.perf_counter() - t0
-    info["timing"]["total"] += info["timing"]["mirror"]
+    finish_full_model(info, mirror=True)
     return info
 
 
