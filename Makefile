@@ -22,10 +22,13 @@ DEMO_RANKS ?= 2
 demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(MPIRUN) -n $(DEMO_RANKS) $(PY) -m workbench demo --out $(OUT)/demo
 
+# The serial tests on TEST_WORKERS processes (pytest-xdist; one test file per worker at a time,
+# so a file's module fixtures are built once), then the mpi tests under mpirun -n 2.
+TEST_WORKERS ?= 2
 test: test-serial test-mpi
 
 test-serial: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 test-mpi: $(STAMP)
 	$(MPIRUN) -n 2 $(PY) -m pytest -q -m mpi tests -p no:cacheprovider

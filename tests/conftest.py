@@ -4,6 +4,18 @@ from mpi4py import MPI
 import workbench  # noqa: F401  (dolfinx_solver before dolfinx)
 
 
+def pytest_configure(config):
+    """Wait for another process's compile of the same form (pytest-xdist's workers).
+
+    DOLFINx's JIT waits 10 s for a form another process is compiling, then fails; two workers
+    that reach the same (uncached) form together would fail with the shell's forms.
+    """
+    import dolfinx.jit
+
+    opts = dolfinx.jit.DOLFINX_DEFAULT_JIT_OPTIONS
+    opts["timeout"] = (3600, opts["timeout"][1])
+
+
 @pytest.fixture
 def comm():
     return MPI.COMM_WORLD
