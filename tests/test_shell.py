@@ -346,3 +346,103 @@ def test_the_half_shells_section_is_its_thickness_times_the_meridian():
 def test_a_shell_scene_outside_what_the_shell_offers_is_rejected(override, name):
     with pytest.raises(SettingsError, match=name):
         ActuatorSettings.from_scene(load_scene(SCENE, ["model.formulation=shell", override]))
+
+
+def _dynamic_sphere(comm, t, settings, rho, name):
+    """The octant of the thin sphere (R = 1) with inertia and damping; (problem, terms)."""
+    from workbench.dynamics import InertiaTerms
+
+    terms = InertiaTerms(settings, rho)
+    v0 = 4.0 / 3.0 * math.pi * (1.0 - t / 2) ** 3
+    pb = _shell(
+        comm,
+        _surface_mesh(comm, lambda: _octant(1.0, 0.15)),
+        [(11, [0, 3, 4]), (12, [1, 3, 4]), (13, [2, 3, 4])],
+        t,
+        lambda X: X,
+        frame_axis=(1.0, 1.0, -1.0),
+        symmetry_factor=8.0,
+        rest_volume=v0,
+        symmetry_planes={11: (1.0, 0.0, 0.0), 12: (0.0, 1.0, 0.0), 13: (0.0, 0.0, 1.0)},
+        name=name,
+        extra_residual=terms,
+    )
+    terms.compile(pb)
+    return pb, terms
+
+
+def _breathing_period(t: float, rho: float) -> float:
+    # the incompressible sphere A = 1 - t/2 <= R <= B = 1 + t/2 (mu = 1): kinetic energy
+    # 2 pi rho a^4 (1/a - 1/b) adot^2, stiffness 4 pi A^2 dP/da (12 mu / (rho R^2) as t -> 0)
+    A, B = 1.0 - t / 2, 1.0 + t / 2
+    omega2 = 4.0 * (1.0 - (A / B) ** 3) / (rho * A**2 * (1.0 - A / B))
+    return 2.0 * math.pi / math.sqrt(omega2)
+
+
+def test_a_thin_sphere_breathes_at_the_exact_period(comm):
+    # The shell's inertia rho t (u'' . w + t^2/12 theta'' . theta_w): released from a static
+    # state at V = 1.01 V0 under p = 0, Newmark average acceleration (rho_inf = 1), no damping,
+    # 40 steps a period: the volume crosses V0 at T/4 and 5T/4. Measured: the period +0.28 %
+    # of the exact incompressible thick sphere's (Newmark's elongation (omega dt)^2 / 12 =
+    # 0.21 %), the first crossing +0.6 %, U + K constant within 8e-5 E0; tolerances 1 %, 2 %
+    # and 1e-3.
+    from workbench.cavity import PressureControl
+    from workbench.dynamics import DynamicSettings, integrate
+
+    t, rho = 0.05, 1e-6
+    period = _breathing_period(t, rho)
+    dt = period / 40
+    s = DynamicSettings(rayleigh_alpha=0.0, rayleigh_beta=0.0, rho_inf=1.0, dt_min=dt, dt_max=dt)
+    pb, terms = _dynamic_sphere(comm, t, s, rho, "shell_breathing")
+    v0 = pb.cavity_volume()
+    terms.set_dt(1e6)  # a static solve: inertia and damping vanish as dt -> infinity
+    pb.control.target = 1.01 * v0
+    assert pb.solve().converged
+    pb.control = PressureControl(target=0.0)
+    state = pb.get_state()
+    pb.system.set_multiplier_in_array(state, 0.0)
+    pb.set_state(state)
+    terms.initial_acceleration()
+    res = integrate(comm, pb, terms, s, 1.5 * period, show_progress=False)
+    assert res["status"] == "complete"
+    a = res["arrays"]
+    time, dv = a["time"], a["volume"] - v0
+    down = np.nonzero((dv[:-1] > 0) & (dv[1:] <= 0))[0]
+    crossings = time[down] - dv[down] * (time[down + 1] - time[down]) / (dv[down + 1] - dv[down])
+    assert len(crossings) == 2
+    assert crossings[0] == pytest.approx(0.25 * period, rel=0.02)
+    assert crossings[1] - crossings[0] == pytest.approx(period, rel=0.01)
+    energy = a["strain_energy"] + a["kinetic_energy"]
+    assert np.ptp(energy) < 1e-3 * energy[0]
+
+
+def test_the_shells_damping_dissipates_and_the_energy_balances(comm):
+    # A fast ramp from V0 to 1.5 V0 in 5 breathing periods with alpha = beta = 1e-4 (beta on
+    # the shell's membrane, bending and shear strain rates; beta omega / 2 = 0.17): pressure
+    # work = strain + kinetic energy + damping dissipation + the integrator's A, with D > 0
+    # and never decreasing. Measured: D = 1.3 % and max K = 0.38 % of W, max |A| = 3.5e-5 W
+    # in 109 steps; tolerance 1e-3 W.
+    from workbench.dynamics import DynamicSettings, run_flux_history
+
+    t, rho = 0.05, 1e-6
+    period = _breathing_period(t, rho)
+    v0 = 4.0 / 3.0 * math.pi * (1.0 - t / 2) ** 3
+    t_in = 5 * period
+    s = DynamicSettings(
+        rho_inf=1.0,
+        flux_peak=2.0 * 0.5 * v0 / t_in,
+        inflation_time=t_in,
+        deflation_time=0.0,
+        dt_min=1e-6,
+        dt_max=1e-4,
+    )
+    pb, terms = _dynamic_sphere(comm, t, s, rho, "shell_damped")
+    res = run_flux_history(comm, pb, terms, s, show_progress=False)
+    assert res["status"] == "complete"
+    a = res["arrays"]
+    w = a["pressure_work"][-1]
+    assert a["volume"][-1] == pytest.approx(1.5 * v0, rel=1e-8)
+    assert a["damping_dissipation"][-1] > 0.01 * w
+    assert np.all(np.diff(a["damping_dissipation"]) >= 0)
+    assert np.max(a["kinetic_energy"]) > 1e-3 * w
+    assert np.max(np.abs(a["algorithmic_dissipation"])) < 1e-3 * w

@@ -220,11 +220,6 @@ class ActuatorSettings:
                     f"mesh.layers = {mesh.layers} must be 1 with model.formulation = 'shell' "
                     "(the shell integrates through the thickness: model.thickness_points)"
                 )
-            if scene.get("dynamics", {}).get("enabled", False):
-                raise SettingsError(
-                    "dynamics.enabled = true needs a solid model.formulation ('mixed' or "
-                    "'displacement'): the shell has no mass matrix yet"
-                )
         else:
             validate_geometry(geometry, mesh, variant)
         if formulation.degree != mesh.order:

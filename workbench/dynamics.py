@@ -291,6 +291,8 @@ class InertiaTerms:
         x, xn, vn, an, dt = ctx.state, self.u_n, self.v_n, self.a_n, self.dt
         # Newmark: a_{n+1} as a function of the unknown x = u_{n+1}.
         a_new = (x - xn - dt * vn) / (self.beta * dt**2) - (1.0 / (2.0 * self.beta) - 1.0) * an
+        shell = ctx.thickness is not None
+        self.mixed = ctx.u is not ctx.state and not shell
         if self.mixed:
 
             def disp(e):
@@ -306,22 +308,70 @@ class InertiaTerms:
 
             test_u = ctx.test
             d_energy_u = ctx.d_energy
+        rho = self.rho
+        if shell:
+            t = ctx.thickness
+
+            def mass(a, w):
+                # rho t (a_u . w_u + t^2/12 a_theta . w_theta): the section's translational and
+                # rotary inertia (|d'| = |theta'| for the director's small rotation rates; the
+                # first moment of a curved section, O(t^3 / R), is left out)
+                au, wu = (
+                    ufl.as_vector([a[i] for i in range(3)]),
+                    ufl.as_vector([w[i] for i in range(3)]),
+                )
+                ar, wr = ufl.as_vector([a[3], a[4]]), ufl.as_vector([w[3], w[4]])
+                return rho * t * (ufl.dot(au, wu) + t**2 / 12.0 * ufl.dot(ar, wr))
+
+        else:
+
+            def mass(a, w):
+                return rho * ufl.dot(disp(a), disp(w))
+
+        self._mass = mass
         degree = 2 * space.ufl_element().embedded_superdegree
         dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
-        rho = self.rho
-        inertia = rho * ufl.dot(
-            (1.0 - self.alpha_m) * disp(a_new) + self.alpha_m * disp(an), test_u
-        )
+        inertia = mass((1.0 - self.alpha_m) * a_new + self.alpha_m * an, ctx.test)
         # Damping velocity: the step's mean rate r = (x_{n+1} - x_n)/dt, for u and p_s alike
         # (= (v_n + v_{n+1})/2 for average acceleration). Each step then dissipates
         # dt r . C r >= 0; a Newmark v_{n+1} for u with a backward-difference rate for p_s
         # was out of phase and fed energy into the volumetric modes (measured: D < 0).
         rate = (x - xn) / dt
+        mat = ctx.material
         if s.stiffness_damping == "tangent":
             # beta K(u) r = derivative of (dPi_s/du . w) at u in the direction of the rate.
             trial = ufl.TrialFunction(space)
             tangent = ufl.derivative(d_energy_u, ctx.state, trial)
             stiffness_damping = ufl.replace(tangent, {trial: rate})
+        elif shell:
+            # The shell's viscous stresses on the rates of its mid-surface strains, each the
+            # step's mean rate (S(x) - S(x_n)) / dt: membrane E = (grad phi^T grad phi - P)/2,
+            # bending K = sym(grad phi^T grad d), transverse shear g = grad phi^T d (objective,
+            # as the solid's below), with the strain-free moduli 2 mu t, 2 mu t^3/12 and mu t:
+            # the derivative of the positive Psi_d = beta / dt \int t (mu |dE|^2
+            # + mu t^2/12 |dK|^2 + mu/2 |dg|^2) dA, so dissipative. (The solid's viscous stress
+            # at each thickness point, through F~, compiled for over 10 minutes.)
+            grad_phi, director = ctx.shell_kinematics
+            t = ctx.thickness
+
+            def strains(state):
+                g_phi = ufl.replace(grad_phi, {ctx.state: state})
+                d = ufl.replace(director, {ctx.state: state})
+                return (
+                    0.5 * (g_phi.T * g_phi),  # the constant -P/2 drops out of the difference
+                    ufl.sym(g_phi.T * ufl.grad(d)),
+                    g_phi.T * d,
+                )
+
+            (e1, k1, g1), (e0, k0, g0) = strains(ctx.state), strains(xn)
+            de, dk, dg = e1 - e0, k1 - k0, g1 - g0
+            psi_d = (
+                mat.mu
+                * t
+                / dt
+                * (ufl.inner(de, de) + t**2 / 12.0 * ufl.inner(dk, dk) + 0.5 * ufl.dot(dg, dg))
+            )
+            stiffness_damping = ufl.derivative(psi_d * ctx.dx, ctx.state, ctx.test)
         else:
             # beta K_0 r as a viscous stress: S_d = beta C_0 : dE/dt with C_0 the strain-free
             # elasticity and E the Green-Lagrange strain (objective), work-conjugate to
@@ -330,21 +380,18 @@ class InertiaTerms:
             F = ufl.Identity(gdim) + ufl.grad(ctx.u)
             e_rate = ufl.sym(F.T * ufl.grad(disp(rate)))
             e_test = ufl.sym(F.T * ufl.grad(test_u))
-            mat = ctx.material
             stress = 2.0 * mat.mu * ufl.dev(e_rate)
             if not self.mixed:
                 stress = stress + mat.kappa * ufl.tr(e_rate) * ufl.Identity(gdim)
             stiffness_damping = ufl.inner(stress, e_test) * ctx.dx
-        damping = (
-            self.ray_alpha * rho * ufl.dot(disp(rate), test_u) * dxm
-            + self.ray_beta * stiffness_damping
-        )
+        damping = self.ray_alpha * mass(rate, ctx.test) * dxm + self.ray_beta * stiffness_damping
         self._ufl = {
             "elastic": ctx.d_energy,
             "damping": damping,
             # K = 1/2 v . M v of the stored velocity (after a step: v_{n+1}).
-            "kinetic": 0.5 * rho * ufl.dot(disp(vn), disp(vn)) * dxm,
+            "kinetic": 0.5 * mass(vn, vn) * dxm,
         }
+        self._dxm = dxm
         return inertia * dxm + damping
 
     def compile(self, problem, jit_options: dict | None = None) -> None:
@@ -405,19 +452,10 @@ class InertiaTerms:
         mesh = self.space.mesh
         gdim = mesh.geometry.dim
         du, w = ufl.TrialFunction(self.space), ufl.TestFunction(self.space)
-        degree = 2 * self.space.ufl_element().embedded_superdegree
-        dxm = ufl.Measure("dx", domain=mesh, metadata={"quadrature_degree": degree})
-        if self.mixed:
-            m = (
-                self.rho
-                * ufl.dot(
-                    ufl.as_vector([du[i] for i in range(gdim)]),
-                    ufl.as_vector([w[i] for i in range(gdim)]),
-                )
-                + du[gdim] * w[gdim]
-            )
-        else:
-            m = self.rho * ufl.dot(du, w)
+        m = self._mass(du, w)
+        if self.mixed:  # the p_s block: the identity (p_s has no inertia; its a_0 part is 0)
+            m = m + du[gdim] * w[gdim]
+        dxm = self._dxm
         M = fem_petsc.assemble_matrix(fem.form(m * dxm), bcs=pb.bcs, diag=1.0)
         M.assemble()
         pb.invalidate()
@@ -435,8 +473,8 @@ class InertiaTerms:
         a0 = M.createVecRight()
         ksp.solve(rhs, a0)
         n = pb.system.n_owned
-        arr = np.zeros(n)
-        arr[self.owned_displacement] = a0.getArray(readonly=True)[self.owned_displacement]
+        arr = a0.getArray(readonly=True)[:n].copy()
+        arr[self.algebraic[:n]] = 0.0  # the mixed p_s
         self.a_n.x.array[:n] = arr
         self.a_n.x.scatter_forward()
         for obj in (ksp, M, rhs, a0):

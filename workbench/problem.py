@@ -120,6 +120,8 @@ class ResidualContext:
         material: The material on the mesh (moduli as Constants, region stiffness applied).
         thickness: The shell's thickness (a Constant; None for a solid): ``dx`` is then an
             area measure, and the state's components 3, 4 are the director's rotation.
+        shell_kinematics: The shell's mid-surface deformation gradient grad phi = P + grad u
+            and director d (UFL, in the state); None for a solid.
     """
 
     space: object
@@ -130,6 +132,7 @@ class ResidualContext:
     dx: object
     material: object
     thickness: object = None
+    shell_kinematics: tuple | None = None
 
 
 class CavityProblem:
@@ -314,14 +317,24 @@ class CavityProblem:
         volume = cavity_volume_form(u, ds_wetted)
         return self._residual_forms(energy, volume, u, dx, extra_residual)
 
-    def _residual_forms(self, energy, volume, u, dx, extra_residual, thickness=None):
+    def _residual_forms(
+        self, energy, volume, u, dx, extra_residual, thickness=None, shell_kinematics=None
+    ):
         """(Pi_s, V, dPi_s/du . v (+ the extra term), dV/du . v, Jacobian of dPi_s - p dV)."""
         v = ufl.TestFunction(self.space)
         d_energy = ufl.derivative(energy, self.state, v)
         if extra_residual is not None:
             d_energy = d_energy + extra_residual(
                 ResidualContext(
-                    self.space, self.state, u, v, d_energy, dx, self.material, thickness
+                    self.space,
+                    self.state,
+                    u,
+                    v,
+                    d_energy,
+                    dx,
+                    self.material,
+                    thickness,
+                    shell_kinematics,
                 )
             )
         d_volume = ufl.derivative(volume, self.state, v)

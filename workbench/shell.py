@@ -273,7 +273,13 @@ class ShellCavityProblem(CavityProblem):
         volume = -self.wetted_side / 3.0 * ufl.dot(x, n_da) * dx
 
         return self._residual_forms(
-            energy, volume, u, dx, extra_residual, thickness=self.thickness_constant
+            energy,
+            volume,
+            u,
+            dx,
+            extra_residual,
+            thickness=self.thickness_constant,
+            shell_kinematics=(grad_phi, d),
         )
 
     def _component_space(self, component: int):
