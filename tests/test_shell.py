@@ -379,6 +379,7 @@ def _breathing_period(t: float, rho: float) -> float:
     return 2.0 * math.pi / math.sqrt(omega2)
 
 
+@pytest.mark.mpi
 def test_a_thin_sphere_breathes_at_the_exact_period(comm):
     # The shell's inertia rho t (u'' . w + t^2/12 theta'' . theta_w): released from a static
     # state at V = 1.01 V0 under p = 0, Newmark average acceleration (rho_inf = 1), no damping,
