@@ -14,13 +14,12 @@ import pytest
 from mpi4py import MPI
 
 from workbench import exact
-from workbench.cavity import PressureControl
 from workbench.config import SettingsError
 from workbench.dynamics import (
     DynamicSettings,
     FluxHistory,
     InertiaTerms,
-    integrate,
+    free_oscillation,
     run_flux_history,
 )
 from workbench.verify_sphere import SphereCase, build_problem
@@ -52,21 +51,9 @@ def test_free_radial_oscillation_period_and_undamped_energy(comm):
     dt = period / 40
     s = DynamicSettings(rayleigh_alpha=0.0, rayleigh_beta=0.0, rho_inf=1.0, dt_min=dt, dt_max=dt)
     pb, terms = sphere(comm, s, rho)
-    v0 = pb.cavity_volume()
-    terms.set_dt(1e6)  # a static solve: inertia and damping vanish as dt -> infinity
-    pb.control.target = 1.01 * v0
-    assert pb.solve().converged
-    pb.control = PressureControl(target=0.0)
-    state = pb.get_state()
-    pb.system.set_multiplier_in_array(state, 0.0)
-    pb.set_state(state)
-    terms.initial_acceleration()
-    res = integrate(comm, pb, terms, s, 1.5 * period, show_progress=False)
+    res, crossings = free_oscillation(comm, pb, terms, s, 1.5 * period)
     assert res["status"] == "complete"
     a = res["arrays"]
-    t, dv = a["time"], a["volume"] - v0
-    down = np.nonzero((dv[:-1] > 0) & (dv[1:] <= 0))[0]
-    crossings = t[down] - dv[down] * (t[down + 1] - t[down]) / (dv[down + 1] - dv[down])
     assert len(crossings) == 2
     assert crossings[0] == pytest.approx(0.25 * period, rel=0.01)
     assert crossings[1] - crossings[0] == pytest.approx(period, rel=0.005)

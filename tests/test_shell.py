@@ -387,29 +387,16 @@ def test_a_thin_sphere_breathes_at_the_exact_period(comm):
     # of the exact incompressible thick sphere's (Newmark's elongation (omega dt)^2 / 12 =
     # 0.21 %), the first crossing +0.6 %, U + K constant within 8e-5 E0; tolerances 1 %, 2 %
     # and 1e-3.
-    from workbench.cavity import PressureControl
-    from workbench.dynamics import DynamicSettings, integrate
+    from workbench.dynamics import DynamicSettings, free_oscillation
 
     t, rho = 0.05, 1e-6
     period = _breathing_period(t, rho)
     dt = period / 40
     s = DynamicSettings(rayleigh_alpha=0.0, rayleigh_beta=0.0, rho_inf=1.0, dt_min=dt, dt_max=dt)
     pb, terms = _dynamic_sphere(comm, t, s, rho, "shell_breathing")
-    v0 = pb.cavity_volume()
-    terms.set_dt(1e6)  # a static solve: inertia and damping vanish as dt -> infinity
-    pb.control.target = 1.01 * v0
-    assert pb.solve().converged
-    pb.control = PressureControl(target=0.0)
-    state = pb.get_state()
-    pb.system.set_multiplier_in_array(state, 0.0)
-    pb.set_state(state)
-    terms.initial_acceleration()
-    res = integrate(comm, pb, terms, s, 1.5 * period, show_progress=False)
+    res, crossings = free_oscillation(comm, pb, terms, s, 1.5 * period)
     assert res["status"] == "complete"
     a = res["arrays"]
-    time, dv = a["time"], a["volume"] - v0
-    down = np.nonzero((dv[:-1] > 0) & (dv[1:] <= 0))[0]
-    crossings = time[down] - dv[down] * (time[down + 1] - time[down]) / (dv[down + 1] - dv[down])
     assert len(crossings) == 2
     assert crossings[0] == pytest.approx(0.25 * period, rel=0.02)
     assert crossings[1] - crossings[0] == pytest.approx(period, rel=0.01)

@@ -680,6 +680,43 @@ def integrate(
     }
 
 
+def free_oscillation(
+    comm: MPI.Comm,
+    problem,
+    terms: InertiaTerms,
+    settings: DynamicSettings,
+    end_time: float,
+    inflation: float = 1.01,
+) -> tuple[dict, np.ndarray]:
+    """Free vibration: release the cavity from a static inflated state and integrate.
+
+    The problem (at rest, volume V0) is solved statically at V = ``inflation`` V0 (inertia
+    and damping vanish as dt -> infinity), then its device becomes pressure control at p = 0
+    and the motion starts with the consistent acceleration. Its natural period is the time
+    between the downward crossings of V0.
+
+    Returns:
+        The :func:`integrate` result and the times (s) at which V crosses V0 downwards.
+    """
+    from workbench.cavity import PressureControl
+
+    v0 = problem.cavity_volume()
+    terms.set_dt(1e6)
+    problem.control.target = inflation * v0
+    if not problem.solve().converged:
+        raise RuntimeError(f"no static state at V = {inflation:g} V0 to release from")
+    problem.control = PressureControl(target=0.0)
+    state = problem.get_state()
+    problem.system.set_multiplier_in_array(state, 0.0)
+    problem.set_state(state)
+    terms.initial_acceleration()
+    result = integrate(comm, problem, terms, settings, end_time, show_progress=False)
+    a = result["arrays"]
+    t, dv = a["time"], a["volume"] - v0
+    down = np.nonzero((dv[:-1] > 0) & (dv[1:] <= 0))[0]
+    return result, t[down] - dv[down] * (t[down + 1] - t[down]) / (dv[down + 1] - dv[down])
+
+
 def run_flux_history(
     comm: MPI.Comm,
     problem,
