@@ -52,6 +52,10 @@ oscillate) and only the momentum rows are damped (the test function's p_s part i
 so the incompressibility equation stays exact. For average acceleration r = (v_n + v_{n+1})/2
 (the midpoint rule for the damping) and each step dissipates dt r . C r >= 0.
 
+The shell (:mod:`workbench.shell`, ``ResidualContext.thickness`` set): the section's mass
+rho t (u'' . w + t^2/12 theta'' . theta_w), and beta times viscous stresses on the step's mean
+rates of the mid-surface's membrane, bending and shear strains (see ``InertiaTerms``).
+
 Adaptive step dt in [dt_min, dt_max]: a failed Newton solve halves the step; a step that needed
 few iterations grows it, many iterations shrink it; optionally the Zienkiewicz-Xie local error
 e = (b - 1/6) dt^2 (a_{n+1} - a_n) (max norm, mm) is kept below a tolerance (steps above it are
@@ -121,7 +125,8 @@ class DynamicSettings:
             (1: Newmark average acceleration, no algorithmic dissipation; 0: the most; the
             default 0.5 damps the constraint's ringing after flux kinks, see the module doc).
         stiffness_damping: ``"initial"``: beta times the strain-free elasticity acting on the
-            Green-Lagrange strain rate (Abaqus' definition; always dissipative); ``"tangent"``:
+            Green-Lagrange strain rate (Abaqus' definition; always dissipative; the shell's: on
+            the rates of its mid-surface membrane, bending and shear strains); ``"tangent"``:
             beta K_T(u) v (negative damping where K_T is indefinite: past limit points).
         flux_peak: Peak fluid flux Q_max (mm^3/s; 0.4 mL/s = 400 mm^3/s).
         flux_shape: ``"ramp"``: Q rises linearly from 0 to Q_max over the inflation (volume in
@@ -690,7 +695,8 @@ def free_oscillation(
 ) -> tuple[dict, np.ndarray]:
     """Free vibration: release the cavity from a static inflated state and integrate.
 
-    The problem (at rest, volume V0) is solved statically at V = ``inflation`` V0 (inertia
+    The problem (at rest under volume control, volume V0; built with ``terms`` and
+    ``terms.compile`` called) is solved statically at V = ``inflation`` V0 (inertia
     and damping vanish as dt -> infinity), then its device becomes pressure control at p = 0
     and the motion starts with the consistent acceleration. Its natural period is the time
     between the downward crossings of V0.
