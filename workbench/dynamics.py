@@ -400,10 +400,11 @@ class InertiaTerms:
         return inertia * dxm + damping
 
     def compile(self, problem, jit_options: dict | None = None) -> None:
-        """Compile the damping-force and kinetic-energy forms (after the problem is built)."""
-        from workbench.problem import DEFAULT_JIT_OPTIONS
+        """Compile the damping-force and kinetic-energy forms (after the problem is built).
 
-        jit = jit_options or DEFAULT_JIT_OPTIONS
+        ``jit_options``: None: the problem's.
+        """
+        jit = jit_options or problem.jit_options
         self.problem = problem
         self._damping = fem.form(self._ufl["damping"], jit_options=jit)
         self._kinetic = fem.form(self._ufl["kinetic"], jit_options=jit)
@@ -488,7 +489,7 @@ class InertiaTerms:
 
     def _elastic_force(self) -> np.ndarray:
         if not hasattr(self, "_elastic"):
-            self._elastic = fem.form(self._ufl["elastic"])
+            self._elastic = fem.form(self._ufl["elastic"], jit_options=self.problem.jit_options)
         return self.problem._assemble_vector(self._fd, self._elastic)
 
 

@@ -214,7 +214,7 @@ class CavityProblem:
             facet_tags, wetted_tags, extra_residual
         )
 
-        jit = jit_options or DEFAULT_JIT_OPTIONS
+        jit = self.jit_options = jit_options or DEFAULT_JIT_OPTIONS
         self._energy = fem.form(energy, jit_options=jit)
         self._volume = fem.form(volume, jit_options=jit)
         self._d_energy = fem.form(d_energy, jit_options=jit)
