@@ -315,18 +315,10 @@ class InertiaTerms:
             d_energy_u = ctx.d_energy
         rho = self.rho
         if shell:
-            t = ctx.thickness
+            from workbench.shell import section_mass
 
             def mass(a, w):
-                # rho t (a_u . w_u + t^2/12 a_theta . w_theta): the section's translational and
-                # rotary inertia (|d'| = |theta'| for the director's small rotation rates; the
-                # first moment of a curved section, O(t^3 / R), is left out)
-                au, wu = (
-                    ufl.as_vector([a[i] for i in range(3)]),
-                    ufl.as_vector([w[i] for i in range(3)]),
-                )
-                ar, wr = ufl.as_vector([a[3], a[4]]), ufl.as_vector([w[3], w[4]])
-                return rho * t * (ufl.dot(au, wu) + t**2 / 12.0 * ufl.dot(ar, wr))
+                return rho * section_mass(a, w, ctx.thickness)
 
         else:
 

@@ -164,8 +164,9 @@ class RelaxationTerm:
             if t is None:
                 return self.shift * ufl.dot(w, v) * dxm
             # shell: t (w . v + t^2/12 theta . theta'), the rotary inertia of the section
-            wr, vr = rotation(ctx.state) - rotation(self.start), rotation(ctx.test)
-            return self.shift * t * (ufl.dot(w, v) + t**2 / 12 * ufl.dot(wr, vr)) * dxm
+            from workbench.shell import section_mass
+
+            return self.shift * section_mass(ctx.state - self.start, ctx.test, t) * dxm
 
         def dev_strain(z):
             e = ufl.sym(ufl.grad(z))

@@ -63,6 +63,18 @@ def gauss_legendre(points: int, half_thickness: float) -> list[tuple[float, floa
     ]
 
 
+def section_mass(a, w, thickness):
+    """The section's mass per unit area and density: t (a_u . w_u + t^2/12 a_th . w_th).
+
+    ``a``, ``w``: shell state vectors (u: components 0-2, the director's rotation theta: 3, 4);
+    translational plus rotary inertia (|d'| = |theta'| for small rotation rates; the first
+    moment of a curved section, O(t^3 / R), is left out).
+    """
+    au, wu = ufl.as_vector([a[0], a[1], a[2]]), ufl.as_vector([w[0], w[1], w[2]])
+    ar, wr = ufl.as_vector([a[3], a[4]]), ufl.as_vector([w[3], w[4]])
+    return thickness * (ufl.dot(au, wu) + thickness**2 / 12.0 * ufl.dot(ar, wr))
+
+
 def _unit_cell_normal(mesh):
     J = ufl.Jacobian(mesh)
     n = ufl.cross(J[:, 0], J[:, 1])
