@@ -15,7 +15,14 @@ from workbench.cavity import GasControl, VolumeControl
 from workbench.config import SettingsError
 from workbench.exact import thick_sphere_pressure
 from workbench.problem import Formulation
-from workbench.stepping import PathFollower, StepSettings, is_easy, predict_fold
+from workbench.stepping import (
+    PathFollower,
+    StepSettings,
+    _extrapolate_with_slopes,
+    is_easy,
+    predict_fold,
+    predict_fold_from_rates,
+)
 from workbench.verify_sphere import SphereCase, build_problem, run_sphere
 
 V0 = 4.0 / 3.0 * math.pi
@@ -115,6 +122,39 @@ def test_fold_prediction_is_exact_for_a_quadratic_path(direction):
     # A path that does not bend back (a straight line, or curving away) has no fold ahead.
     assert predict_fold(arcs, [3.0 * s_ for s_ in arcs]) is None
     assert predict_fold(arcs, [2.0 + direction * (s_ + 0.1) ** 2 for s_ in arcs]) is None
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_fold_prediction_from_two_tangents_is_exact_for_a_quadratic_path(direction):
+    # The same path from two states and their rates |dc/ds| (as the tangents dx/dc give them):
+    # c*, s* and the curvature exact to round-off; a path curving away has no fold ahead.
+    arcs = [0.25, 0.45]
+    controls = [2.0 - direction * (s_ - 0.8) ** 2 for s_ in arcs]
+    rates = [2.0 * (0.8 - s_) for s_ in arcs]
+    fold = predict_fold_from_rates(arcs, controls, rates)
+    assert fold.control == pytest.approx(2.0, abs=1e-12)
+    assert fold.arc == pytest.approx(0.8, abs=1e-12)
+    assert fold.arc_at(2.0 - direction * 0.01) == pytest.approx(0.7, abs=1e-12)
+    away = [2.0 + direction * (s_ + 0.1) ** 2 for s_ in arcs]
+    assert predict_fold_from_rates(arcs, away, [2.0 * (s_ + 0.1) for s_ in arcs]) is None
+
+
+def test_hermite_predictor_is_exact_for_cubic_paths():
+    # x(c) cubic: the two-tangent (cubic Hermite) extrapolation is exact; x(c) quadratic: the
+    # one-tangent version (through the last two states with the last slope) is exact.
+    def cubic(c):
+        return np.array([1.0 + 2.0 * c - c**2 + 0.5 * c**3, -(c**3)])
+
+    def slope(c):
+        return np.array([2.0 - 2.0 * c + 1.5 * c**2, -3.0 * c**2])
+
+    history = [(0.3, cubic(0.3)), (0.5, cubic(0.5))]
+    got = _extrapolate_with_slopes(history, [slope(0.3), slope(0.5)], 0.8)
+    np.testing.assert_allclose(got, cubic(0.8), rtol=1e-13)
+    quadratic = [(c, np.array([c**2 - 3.0 * c])) for c in (0.3, 0.5)]
+    got = _extrapolate_with_slopes(quadratic, [None, np.array([2 * 0.5 - 3.0])], 0.8)
+    np.testing.assert_allclose(got, [0.8**2 - 2.4], rtol=1e-13)
+    assert _extrapolate_with_slopes(history, [slope(0.3), None], 0.8) is None
 
 
 def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
@@ -286,6 +326,27 @@ def test_a_step_is_easy_by_fresh_jacobians_under_reuse_and_by_iterations_without
     assert not is_easy(reuse, costly, easy_iterations=4, easy_jacobians=2)
     assert not is_easy(plain, chord, easy_iterations=4, easy_jacobians=2)
     assert is_easy(plain, SolveResult(True, "", 4, 0.0), easy_iterations=4, easy_jacobians=2)
+
+
+def test_fail_fast_stops_a_creeping_newton_at_twice_the_budget():
+    # Each iteration with a fresh Jacobian halves the residual (the chord rule would rebuild
+    # every time): past the budget (5) it goes on while it contracts, at twice the budget it
+    # stops (measured on the default cycle: two such steps ran to snes_max_it = 60 and failed
+    # anyway; their states took 40 and 33 LUs, with the cap 14 and 11).
+    from petsc4py import PETSc
+
+    from workbench.bordered import BorderedSystem
+
+    system = SimpleNamespace(_norms=[], _steps=[], _fresh=[], max_jacobians=5, reuse_ratio=0.5)
+    snes = SimpleNamespace(getTolerances=lambda: (1e-10, 1e-12, 0.0, 60))
+    reasons = []
+    for its in range(12):
+        system._fresh.append(True)  # the Jacobian callback of this iteration
+        norm = 0.5**its * 1e-3
+        reasons.append(BorderedSystem._convergence_test(system, snes, its, (0.0, 0.0, norm)))
+    iterating = PETSc.SNES.ConvergedReason.ITERATING
+    assert reasons[:9] == [iterating] * 9
+    assert reasons[9] == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
 
 
 def test_a_failed_factorisation_is_named_and_the_solver_recovers(comm):

@@ -9,8 +9,10 @@ curve).
 import math
 
 import numpy as np
+import pytest
+from mpi4py import MPI
 
-from workbench.cavity import P_ATM
+from workbench.cavity import P_ATM, PressureControl
 from workbench.stability import InertiaProbe, classify
 from workbench.stepping import PathFollower
 from workbench.verify_sphere import SphereCase, build_problem
@@ -77,4 +79,45 @@ def test_device_borders_count_what_the_path_slope_formulas_count(comm):
         own = np.array(counts[device]) - counts[device][0]
         assert np.array_equal(own[away], result["unstable"][device][away]), device
     assert np.any(np.array(counts["pressure"])[v > 3.1] > counts["pressure"][0])
+    probe.destroy()
+
+
+@pytest.mark.mpi
+def test_probe_tangent_is_the_path_derivative(comm):
+    # The tangent from the stability probe's factorisation (one pair of triangular solves)
+    # against the central difference of two solved neighbours, (x(c + d) - x(c - d)) / 2d
+    # (its error O(d^2), d = 1e-4 c): under volume control at V = 2 V0 and under pressure
+    # control at the same state (near the pressure maximum), displacement and pressure parts.
+    # Measured: 1.9e-9 (volume) and 3.7e-7 (pressure; 3.7e-5 at d = 1e-3 c: the O(d^2) of the
+    # difference) of the largest entry; tolerance 1e-5. Also under mpirun -n 2.
+    problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
+    probe = InertiaProbe(problem)
+    PathFollower(problem, show_progress=False).follow([2.0 * V0])
+    x_mid = problem.get_state()
+    p_mid = problem.cavity_pressure()
+
+    def largest(x):
+        dofs = problem.displacement_dofs_owned
+        return comm.allreduce(float(np.max(np.abs(x[dofs]), initial=0.0)), op=MPI.MAX)
+
+    for device, c_mid in (("volume", 2.0 * V0), ("pressure", p_mid)):
+        if device == "pressure":
+            problem.control = PressureControl(target=p_mid)
+        problem.control.target = c_mid
+        problem.set_state(x_mid)
+        probe.negative_pivots(device=device)
+        slope = probe.tangent(device)
+        assert probe.tangent("gas") is None  # not the factorised device's
+        ends = []
+        for c in (0.9999 * c_mid, 1.0001 * c_mid):
+            problem.control.target = c
+            problem.set_state(x_mid + (c - c_mid) * slope)
+            assert problem.solve().converged
+            ends.append(problem.get_state())
+        secant = (ends[1] - ends[0]) / (0.0002 * c_mid)
+        assert largest(slope - secant) < 1e-5 * largest(secant), device
+        dp = problem.system.multiplier_from_array(slope)
+        dp_secant = problem.system.multiplier_from_array(secant)
+        assert abs(dp - dp_secant) < 1e-5 * abs(dp_secant), (device, dp, dp_secant)
+    assert probe.tangent("pressure") is None  # the state moved: not the factorised one
     probe.destroy()

@@ -191,7 +191,9 @@ class BorderedSystem:
                 contracts linearly but costs about 1/15 of a Newton iteration here, so it pays
                 while it at least halves the residual (0.5).
             max_jacobians: Fail fast: declare divergence (DIVERGED_MAX_IT) when a solve needs
-                more fresh Jacobians than this (``snes_max_it`` still bounds all iterations).
+                more fresh Jacobians than this, unless its last iteration still contracted by
+                ``ratio``, and at twice this in any case (``snes_max_it`` still bounds all
+                iterations).
         """
         self.reuse_ratio = float(ratio)
         self.max_jacobians = int(max_jacobians)
@@ -308,6 +310,9 @@ class BorderedSystem:
             return reason.CONVERGED_FNORM_ABS
         if its > 0 and fnorm <= rtol * self._norms[0]:
             return reason.CONVERGED_FNORM_RELATIVE
+        if self.max_jacobians and sum(self._fresh) >= 2 * self.max_jacobians:
+            # Twice the budget: Newton creeps (each fresh Jacobian contracts, none converges).
+            return reason.DIVERGED_MAX_IT
         if self.max_jacobians and sum(self._fresh) >= self.max_jacobians and self._fresh[-1]:
             # The last allowed Newton iteration did not converge: give up (the caller cuts
             # the step) unless the chord iterations that follow still contract.

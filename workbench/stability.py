@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 from dolfinx import fem
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from workbench.cavity import PressureControl, VolumeControl
@@ -57,6 +58,7 @@ class InertiaProbe:
         self.matrix = problem.system.A.duplicate()
         self.matrix.setLGMap(*problem.system.A.getLGMap())
         self._block = None  # K without Dirichlet rows, when no caller provides it
+        self._factored = None  # (device, state key) of the factorisation the KSP holds
 
     def negative_pivots(
         self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
@@ -80,6 +82,7 @@ class InertiaProbe:
             A.zeroEntries()
             pb._evaluate_jacobian(A)
             pb.control = control
+            self._factored = ("volume", self._state_key())
         else:
             if field_block is None:
                 if self._block is None:
@@ -88,7 +91,49 @@ class InertiaProbe:
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
             self._add_border(A, device, gas)
+            self._factored = (device, self._state_key())
         return self._factor_and_count(A)
+
+    def _state_key(self) -> int:
+        pb = self.problem
+        return hash((pb.state.x.array.tobytes(), float(pb.pressure.value)))
+
+    def tangent(self, device: str) -> np.ndarray | None:
+        """The equilibrium path's tangent dx/dc at the current state (collective).
+
+        From the factorisation of the last :meth:`negative_pivots` (one pair of triangular
+        solves), if that was of this state under this device, else None. With the volume
+        device's matrix [[K, -b], [-b^T, 0]] (its volume row is -(V - V_t)/k = 0, V = k
+        V_model the device's volume) the derivative of the equilibrium (u, p) with respect to
+        the target V_t is dx/dV_t = -A^-1 e_N / k; with the pressure
+        device's [[K, 0], [0, 1]], K du/dp = b (from K du - b dp = 0), so dx/dp solves
+        A w = (b, 1). ``c`` is the device's control (V or p); the gas device gives None.
+        Returned as this rank's part of a bordered vector (indexed like ``get_state``).
+        """
+        pb = self.problem
+        valid = (
+            self._factored is not None
+            and self._factored[0] == device
+            and device in ("volume", "pressure")
+            and self._factored[1] == self._state_key()
+        )
+        if not pb.comm.allreduce(int(valid), op=MPI.MIN):
+            return None
+        system = pb.system
+        rhs, w = self.matrix.createVecs()
+        arr = rhs.getArray()
+        arr[:] = 0.0
+        if device == "pressure":
+            arr[: system.n_owned] = pb._pieces()[1]
+        if system.owns_multiplier:
+            arr[system.n_owned] = 1.0
+        self.ksp.solve(rhs, w)
+        slope = w.getArray(readonly=True).copy()
+        rhs.destroy()
+        w.destroy()
+        if device == "volume":
+            slope *= -1.0 / pb.symmetry_factor
+        return slope
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
         """LDL^T of the assembled symmetric ``A`` (MUMPS); its count of negative pivots."""

@@ -1,13 +1,15 @@
 """Load stepping in the control parameter of the cavity's device.
 
-Between requested control values the stepper takes sub-steps: the initial guess of each solve is a
-polynomial extrapolation (secant, then quadratic) of the last converged states in the control
-parameter; a failed solve is retried from the last converged state with half the step; easy steps
-(few Newton iterations) let the step grow again, never past the next requested value. When the step
-falls below ``min_step`` the path cannot be continued with this device: for pressure control that
-is a pressure limit point (the structure snaps); for gas control the gas is bridged across the jump
-(the cavity is carried to the far equilibrium with the same amount of gas, through volume-controlled
-states), and the path goes on. Every stop has a message, never a NaN or a traceback.
+Between requested control values the stepper takes sub-steps: the initial guess of each solve is
+extrapolated from the last converged states in the control parameter, a cubic Hermite through the
+last two with their tangents dx/dc where the caller provides them (``tangent``), else a polynomial
+(secant, then quadratic) through the last three; a failed solve is retried from the last converged
+state with half the step; easy steps (few Newton iterations) let the step grow again, never past the
+next requested value. When the step falls below ``min_step`` the path cannot be continued with this
+device: for pressure control that is a pressure limit point (the structure snaps); for gas control
+the gas is bridged across the jump (the cavity is carried to the far equilibrium with the same
+amount of gas, through volume-controlled states), and the path goes on. Every stop has a message,
+never a NaN or a traceback.
 """
 
 from __future__ import annotations
@@ -46,11 +48,13 @@ class StepSettings:
             the same gas amount through volume-controlled states (else stop there).
         fold_guard: Approach the device's limit points by prediction instead of by failed
             steps: the control c as a quadratic in the path's arc length s (the displacement
-            travelled, max norm) through the last three states has its extremum, the fold, at
-            c*; a step goes at most ``fold_approach`` of the way to c*, its predictor is
-            extrapolated in s (smooth through a fold, unlike the state in c), and once c* is
-            within ``min_step`` one step across it decides: if it fails, the path stops at
-            the fold (a limit point), if it converges, the estimate was wrong.
+            travelled, max norm), fitted to the last two states' rates |dc/ds| if their
+            tangents are known (:func:`predict_fold_from_rates`), else through the last three
+            states (:func:`predict_fold`), has its extremum, the fold, at c*; a step goes at most
+            ``fold_approach`` of the way to c*, its predictor is extrapolated in s (smooth through a
+            fold, unlike the state in c), and once c* is within ``min_step`` one step across it
+            decides: if it fails, the path stops at the fold (a limit point), if it converges, the
+            estimate was wrong.
         fold_approach: Fraction of the distance to the predicted fold a step may cover.
     """
 
@@ -124,6 +128,34 @@ def _extrapolate(history: list[tuple[float, np.ndarray]], c: float, order: int) 
     return out
 
 
+def _extrapolate_with_slopes(
+    history: list[tuple[float, np.ndarray]], slopes: list[np.ndarray | None], c: float
+) -> np.ndarray | None:
+    """Hermite extrapolation of the state to ``c`` from the last states and their tangents.
+
+    With the tangents dx/dc at the last two states: the cubic through both states with both
+    slopes; with the last one's only: the quadratic through the last two states with that
+    slope; with one state: the tangent line. None without the last state's tangent.
+    """
+    c1, x1 = history[-1]
+    t1 = slopes[-1]
+    if t1 is None:
+        return None
+    if len(history) < 2:
+        return x1 + (c - c1) * t1
+    c0, x0 = history[-2]
+    t0 = slopes[-2]
+    h = c1 - c0
+    if t0 is None:
+        # x = x1 + t1 (c - c1) + q (c - c1)^2 through x0
+        q = (x0 - x1 + t1 * h) / h**2
+        return x1 + (c - c1) * t1 + q * (c - c1) ** 2
+    tau = (c - c0) / h
+    h00, h10 = 2 * tau**3 - 3 * tau**2 + 1, tau**3 - 2 * tau**2 + tau
+    h01, h11 = -2 * tau**3 + 3 * tau**2, tau**3 - tau**2
+    return h00 * x0 + h10 * h * t0 + h01 * x1 + h11 * h * t1
+
+
 @dataclass
 class FoldEstimate:
     """The device's limit point ahead, from c(s) = a (s - s_fold)^2 + c_fold near it.
@@ -167,6 +199,26 @@ def predict_fold(arcs: list[float], controls: list[float]) -> FoldEstimate | Non
     return FoldEstimate(control, arc, curvature)
 
 
+def predict_fold_from_rates(
+    arcs: list[float], controls: list[float], rates: list[float]
+) -> FoldEstimate | None:
+    """The fold ahead of the last of two states from the rates |dc/ds| there (their tangents).
+
+    Near a fold c(s) = c_f - a d (s_f - s)^2 (d the direction of travel), so q = (dc/ds)^2 =
+    4 a d (c_f - c) is linear in c: the line through the two states' q gives a, c_f and s_f =
+    s + sqrt(q) / (2 a). None if q does not fall towards zero ahead (not bending back).
+    """
+    (s0, s1), (c0, c1), (r0, r1) = arcs[-2:], controls[-2:], rates[-2:]
+    if not s0 < s1 or c1 == c0:
+        return None
+    direction = math.copysign(1.0, c1 - c0)
+    slope = (r1**2 - r0**2) / (c1 - c0)  # dq/dc = -4 a d
+    a = -slope * direction / 4.0
+    if a <= 0.0:
+        return None
+    return FoldEstimate(c1 - r1**2 / slope, s1 + r1 / (2.0 * a), -direction * a)
+
+
 class PathFollower:
     """Drive a :class:`workbench.problem.CavityProblem` along a sequence of control values.
 
@@ -176,6 +228,9 @@ class PathFollower:
         on_point: Called after every converged state with ``(problem, point)`` (e.g. to save
             fields or check invariants).
         show_progress: One bar on rank 0.
+        tangent: Called (collectively) after ``on_point``: the path's tangent dx/dc at the
+            state just recorded, or None (e.g. from the stability probe's factorisation,
+            :meth:`workbench.stability.InertiaProbe.tangent`); the predictor then uses it.
     """
 
     def __init__(
@@ -184,12 +239,22 @@ class PathFollower:
         settings: StepSettings | None = None,
         on_point: Callable | None = None,
         show_progress: bool = True,
+        tangent: Callable[[], np.ndarray | None] | None = None,
     ):
         self.problem = problem
         self.settings = settings or StepSettings()
         self.on_point = on_point
+        self.tangent = tangent or (lambda: None)
         self.show_progress = show_progress
         self.comm = problem.comm
+
+    def _fold_ahead(self, arcs, history, slopes) -> FoldEstimate | None:
+        """The device's limit point ahead: from the last two tangents, else three states."""
+        controls = [h[0] for h in history]
+        if len(slopes) >= 2 and slopes[-1] is not None and slopes[-2] is not None:
+            rates = [1.0 / self.problem.max_displacement(t) for t in slopes[-2:]]
+            return predict_fold_from_rates(arcs, controls, rates)
+        return predict_fold(arcs, controls)
 
     def _solve_at(self, control, target: float, guess: np.ndarray):
         control.target = target
@@ -253,6 +318,7 @@ class PathFollower:
         if first_step is not None:
             step = min(step, first_step)
         history = [(c, pb.get_state())]
+        slopes = [self.tangent()]  # dx/dc at the states in history (None: not known)
         arcs = [0.0]  # arc length (mm, displacement travelled) of the states in history
         crossing = False  # the step that decides whether a predicted fold is there
         failed_at = None  # the control of the last failed step ahead (no equilibrium found)
@@ -263,7 +329,7 @@ class PathFollower:
                 dc = direction * min(step, abs(target - c))
                 if abs(target - (c + dc)) < 0.25 * min_step:  # do not leave a sliver
                     dc = target - c
-                fold = predict_fold(arcs, [h[0] for h in history]) if s.fold_guard else None
+                fold = self._fold_ahead(arcs, history, slopes) if s.fold_guard else None
                 remaining = math.inf if fold is None else direction * (fold.control - c)
                 if remaining > max_step:
                     fold = None  # none near enough to matter
@@ -289,11 +355,23 @@ class PathFollower:
                     dc = direction * s.fold_approach * room
                     step = abs(dc)
                 if fold is not None and not crossing and abs(dc) < remaining:
-                    # Near a fold the state is smooth in s, not in c (x ~ sqrt(c_fold - c)).
+                    # Near a fold the state is smooth in s, not in c (x ~ sqrt(c_fold - c)):
+                    # extrapolated in s, with the tangents dx/ds = dx/dc d |dc/ds| if known.
                     states = list(zip(arcs, (h[1] for h in history), strict=True))
-                    guess = _extrapolate(states, fold.arc_at(c + dc), 2)
+                    arc = fold.arc_at(c + dc)
+                    rates = [
+                        None if t is None else direction / pb.max_displacement(t) for t in slopes
+                    ]
+                    derivatives = [
+                        None if r is None else r * t for r, t in zip(rates, slopes, strict=True)
+                    ]
+                    guess = _extrapolate_with_slopes(states[-2:], derivatives[-2:], arc)
+                    if guess is None or derivatives[-2] is None:
+                        guess = _extrapolate(states, arc, 2)
                 else:
-                    guess = _extrapolate(history, c + dc, s.extrapolation_order)
+                    guess = _extrapolate_with_slopes(history, slopes, c + dc)
+                    if guess is None:
+                        guess = _extrapolate(history, c + dc, s.extrapolation_order)
                 ok, result, wall = self._solve_at(control, c + dc, guess)
                 corrected = pb.max_displacement_change(pb.get_state(), guess) if ok else math.nan
                 if ok and s.jump_guard is not None and len(history) >= 2:
@@ -323,6 +401,7 @@ class PathFollower:
                     history = [*history[-2:], (c, x_new)]
                     crossing = False
                     self._record(path, control, result.iterations, wall, c == target, corrected)
+                    slopes = [*slopes[-2:], self.tangent()]
                     if is_easy(pb.system, result, s.easy_iterations, s.easy_jacobians):
                         step = min(max_step, step * s.growth)
                     if stop_when is not None and stop_when():
@@ -347,12 +426,12 @@ class PathFollower:
                 if isinstance(control, GasControl) and s.bridge_gas:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
-                    history, arcs = [(c, pb.get_state())], [0.0]
+                    history, arcs, slopes = [(c, pb.get_state())], [0.0], [None]
                     step = min_step * 10
                     continue
                 path.status = "stopped"
                 if len(history) >= 3:  # enough states to tell whether the branch bends back
-                    path.fold_predicted = predict_fold(arcs, [h[0] for h in history]) is not None
+                    path.fold_predicted = self._fold_ahead(arcs, history, slopes) is not None
                 path.message = self._blocked_message(path, control, c, result.reason)
                 info(self.comm, path.message)
                 bar.close()
