@@ -15,6 +15,7 @@ from workbench.cavity import GasControl, VolumeControl
 from workbench.config import SettingsError
 from workbench.exact import thick_sphere_pressure
 from workbench.problem import Formulation
+from workbench.stability import InertiaProbe
 from workbench.stepping import (
     PathFollower,
     StepSettings,
@@ -177,6 +178,42 @@ def test_fold_guard_finds_the_pressure_maximum_with_fewer_failed_steps(comm):
         failed[guard] = r["solves"] - (len(r["pressure"]) - 1)
     assert runs[True]["pressure"][-1] == pytest.approx(runs[False]["pressure"][-1], rel=2e-4)
     assert failed[True] <= 0.5 * failed[False]
+
+
+def test_the_probes_tangent_makes_the_fold_guard_cheaper(comm):
+    # Pressure control of the sphere with the fold guard, the tangents from the stability
+    # probe's factorisation (the device cycle's wiring): the same maximum as without them,
+    # in fewer solves and Newton iterations (measured: 19 solves, 53 its against 21 and 61;
+    # a sign error in the fold branch's dx/ds took 42 and 203).
+    counts = {}
+    for use in (False, True):
+        case = SphereCase(size=0.4, control="pressure", pressure_ratio=1.1, steps=11)
+        problem, _ = build_problem(comm, case)
+        probe = InertiaProbe(problem)
+        follower = PathFollower(
+            problem,
+            StepSettings(fold_guard=True),
+            on_point=lambda pb, point, probe=probe: probe.negative_pivots(device="pressure"),
+            show_progress=False,
+            tangent=(lambda probe=probe: probe.tangent("pressure")) if use else None,
+        )
+        solves = []
+        solve_at = follower._solve_at
+
+        def counted(control, target, guess, solve_at=solve_at, solves=solves):
+            ok, result, wall = solve_at(control, target, guess)
+            solves.append(result.iterations)
+            return ok, result, wall
+
+        follower._solve_at = counted
+        p_max = case.exact_maximum()[2]
+        path = follower.follow(np.linspace(0.0, 1.1 * p_max, 12)[1:])
+        assert path.status == "stopped" and path.fold_predicted
+        assert path.points[-1].pressure == pytest.approx(p_max, rel=2e-3)
+        counts[use] = (len(solves), sum(solves), path.points[-1].pressure)
+        probe.destroy()
+    assert counts[True][2] == pytest.approx(counts[False][2], rel=1e-4)
+    assert counts[True][0] <= counts[False][0] and counts[True][1] < counts[False][1]
 
 
 def test_towards_a_fold_no_step_returns_to_a_control_that_failed(comm, monkeypatch):

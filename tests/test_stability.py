@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from workbench.cavity import P_ATM, PressureControl
 from workbench.stability import InertiaProbe, classify
@@ -107,7 +108,8 @@ def test_probe_tangent_is_the_path_derivative(comm):
         problem.set_state(x_mid)
         probe.negative_pivots(device=device)
         slope = probe.tangent(device)
-        assert probe.tangent("gas") is None  # not the factorised device's
+        other = "pressure" if device == "volume" else "volume"
+        assert probe.tangent(other) is None  # not the factorised device's matrix
         ends = []
         for c in (0.9999 * c_mid, 1.0001 * c_mid):
             problem.control.target = c
@@ -120,4 +122,13 @@ def test_probe_tangent_is_the_path_derivative(comm):
         dp_secant = problem.system.multiplier_from_array(secant)
         assert abs(dp - dp_secant) < 1e-5 * abs(dp_secant), (device, dp, dp_secant)
     assert probe.tangent("pressure") is None  # the state moved: not the factorised one
+    # A failed factorisation (MUMPS made to stop on ICNTL(23) = 1 MB) gives no tangent.
+    options = PETSc.Options()
+    options[f"{probe.prefix}mat_mumps_icntl_23"] = 1
+    probe.ksp.reset()
+    probe.ksp.setFromOptions()
+    probe.negative_pivots(device="pressure")
+    assert probe.ksp.getPC().getFailedReason() != 0
+    assert probe.tangent("pressure") is None
+    del options[f"{probe.prefix}mat_mumps_icntl_23"]
     probe.destroy()

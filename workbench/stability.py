@@ -107,8 +107,9 @@ class InertiaProbe:
         V_model the device's volume) the derivative of the equilibrium (u, p) with respect to
         the target V_t is dx/dV_t = -A^-1 e_N / k; with the pressure
         device's [[K, 0], [0, 1]], K du/dp = b (from K du - b dp = 0), so dx/dp solves
-        A w = (b, 1). ``c`` is the device's control (V or p); the gas device gives None.
-        Returned as this rank's part of a bordered vector (indexed like ``get_state``).
+        A w = (b, 1). ``c`` is the device's control (V or p); the gas device gives None, and
+        so does a failed or singular factorisation. Returned as this rank's part of a
+        bordered vector (indexed like ``get_state``).
         """
         pb = self.problem
         valid = (
@@ -131,6 +132,17 @@ class InertiaProbe:
         slope = w.getArray(readonly=True).copy()
         rhs.destroy()
         w.destroy()
+        # A failed factorisation (its solve gives Inf/NaN) or one with null pivots (MUMPS
+        # ICNTL(24): the matrix singular to working precision, at a critical point) has no
+        # usable tangent.
+        factor = self.ksp.getPC().getFactorMatrix()
+        usable = (
+            self.ksp.getConvergedReason() > 0
+            and factor.getMumpsInfog(28) == 0
+            and bool(np.all(np.isfinite(slope)))
+        )
+        if not pb.comm.allreduce(int(usable), op=MPI.MIN):
+            return None
         if device == "volume":
             slope *= -1.0 / pb.symmetry_factor
         return slope
