@@ -222,10 +222,6 @@ class DeviceCycleRunner:
         )  # fmt: skip
         return self._record(pb, point)
 
-    def _tangent(self, device: str) -> np.ndarray | None:
-        """The path's tangent at the state just recorded, from its stability probe."""
-        return None if self.probe is None else self.probe.tangent(device)
-
     def _stable_now(self, device: str) -> bool:
         return self.unstable_modes(device, self._count(device)) <= 0
 
@@ -340,7 +336,7 @@ class DeviceCycleRunner:
             ),
             on_point=self._record,
             show_progress=False,
-            tangent=lambda: self._tangent(device),
+            tangent=lambda: self.probe.tangent(device),  # the probe of the model in use
         )
         positions = cycle[f"{phase}_positions"]
         # A leg starts small (the predictor has no history yet, so the jump guard cannot

@@ -397,9 +397,16 @@ class CavityProblem:
         local = fem.assemble_scalar(self._volume)
         return self.comm.allreduce(local, op=MPI.SUM) + self.wall_volume
 
+    def state_key(self) -> tuple[int, float]:
+        """A key of the current state: equal keys, the same state (this rank's part).
+
+        From the field values and the pressure; for caches of what is computed from them.
+        """
+        return self.state.x.array.tobytes().__hash__(), float(self.pressure.value)
+
     def _pieces(self) -> tuple[np.ndarray, np.ndarray, float]:
         """dPi_s/du, dV/du (owned, BC rows zeroed) and the total volume at the current state."""
-        key = (self.state.x.array.tobytes().__hash__(), float(self.pressure.value))
+        key = self.state_key()
         if key != self._cache_key:
             d_energy = self._assemble_vector(self._b, self._d_energy)
             d_volume = self._assemble_vector(self._dv, self._d_volume)

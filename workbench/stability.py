@@ -82,7 +82,7 @@ class InertiaProbe:
             A.zeroEntries()
             pb._evaluate_jacobian(A)
             pb.control = control
-            self._factored = ("volume", self._state_key())
+            self._factored = ("volume", pb.state_key())
         else:
             if field_block is None:
                 if self._block is None:
@@ -91,12 +91,8 @@ class InertiaProbe:
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
             self._add_border(A, device, gas)
-            self._factored = (device, self._state_key())
+            self._factored = (device, self.problem.state_key())
         return self._factor_and_count(A)
-
-    def _state_key(self) -> int:
-        pb = self.problem
-        return hash((pb.state.x.array.tobytes(), float(pb.pressure.value)))
 
     def tangent(self, device: str) -> np.ndarray | None:
         """The equilibrium path's tangent dx/dc at the current state (collective).
@@ -116,7 +112,7 @@ class InertiaProbe:
             self._factored is not None
             and self._factored[0] == device
             and device in ("volume", "pressure")
-            and self._factored[1] == self._state_key()
+            and self._factored[1] == pb.state_key()
         )
         if not pb.comm.allreduce(int(valid), op=MPI.MIN):
             return None

@@ -248,11 +248,19 @@ class PathFollower:
         self.show_progress = show_progress
         self.comm = problem.comm
 
-    def _fold_ahead(self, arcs, history, slopes) -> FoldEstimate | None:
-        """The device's limit point ahead: from the last two tangents, else three states."""
+    def _tangent_and_rate(self) -> tuple[np.ndarray | None, float | None]:
+        """The tangent dx/dc at the state just recorded and its rate |dc/ds|, or (None, None).
+
+        |dc/ds| = 1 / |dx/dc|, s the arc length (max norm of the displacement; collective).
+        """
+        slope = self.tangent()
+        return slope, None if slope is None else 1.0 / self.problem.max_displacement(slope)
+
+    @staticmethod
+    def _fold_ahead(arcs, history, rates) -> FoldEstimate | None:
+        """The device's limit point ahead: from the last two rates, else three states."""
         controls = [h[0] for h in history]
-        if len(slopes) >= 2 and slopes[-1] is not None and slopes[-2] is not None:
-            rates = [1.0 / self.problem.max_displacement(t) for t in slopes[-2:]]
+        if len(rates) >= 2 and None not in rates[-2:]:
             return predict_fold_from_rates(arcs, controls, rates)
         return predict_fold(arcs, controls)
 
@@ -318,7 +326,8 @@ class PathFollower:
         if first_step is not None:
             step = min(step, first_step)
         history = [(c, pb.get_state())]
-        slopes = [self.tangent()]  # dx/dc at the states in history (None: not known)
+        slope, rate = self._tangent_and_rate()
+        slopes, rates = [slope], [rate]  # dx/dc and |dc/ds| at the states (None: not known)
         arcs = [0.0]  # arc length (mm, displacement travelled) of the states in history
         crossing = False  # the step that decides whether a predicted fold is there
         failed_at = None  # the control of the last failed step ahead (no equilibrium found)
@@ -329,7 +338,7 @@ class PathFollower:
                 dc = direction * min(step, abs(target - c))
                 if abs(target - (c + dc)) < 0.25 * min_step:  # do not leave a sliver
                     dc = target - c
-                fold = self._fold_ahead(arcs, history, slopes) if s.fold_guard else None
+                fold = self._fold_ahead(arcs, history, rates) if s.fold_guard else None
                 remaining = math.inf if fold is None else direction * (fold.control - c)
                 if remaining > max_step:
                     fold = None  # none near enough to matter
@@ -359,15 +368,12 @@ class PathFollower:
                     # extrapolated in s, with the tangents dx/ds = dx/dc d |dc/ds| if known.
                     states = list(zip(arcs, (h[1] for h in history), strict=True))
                     arc = fold.arc_at(c + dc)
-                    rates = [
-                        None if t is None else direction / pb.max_displacement(t) for t in slopes
-                    ]
-                    derivatives = [
-                        None if r is None else r * t for r, t in zip(rates, slopes, strict=True)
-                    ]
-                    guess = _extrapolate_with_slopes(states[-2:], derivatives[-2:], arc)
-                    if guess is None or derivatives[-2] is None:
+                    if None in rates[-2:]:
                         guess = _extrapolate(states, arc, 2)
+                    else:
+                        pairs = zip(rates[-2:], slopes[-2:], strict=True)
+                        derivatives = [direction * r * t for r, t in pairs]
+                        guess = _extrapolate_with_slopes(states[-2:], derivatives, arc)
                 else:
                     guess = _extrapolate_with_slopes(history, slopes, c + dc)
                     if guess is None:
@@ -401,7 +407,8 @@ class PathFollower:
                     history = [*history[-2:], (c, x_new)]
                     crossing = False
                     self._record(path, control, result.iterations, wall, c == target, corrected)
-                    slopes = [*slopes[-2:], self.tangent()]
+                    slope, rate = self._tangent_and_rate()
+                    slopes, rates = [*slopes[-2:], slope], [*rates[-2:], rate]
                     if is_easy(pb.system, result, s.easy_iterations, s.easy_jacobians):
                         step = min(max_step, step * s.growth)
                     if stop_when is not None and stop_when():
@@ -426,12 +433,12 @@ class PathFollower:
                 if isinstance(control, GasControl) and s.bridge_gas:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
-                    history, arcs, slopes = [(c, pb.get_state())], [0.0], [None]
+                    history, arcs, slopes, rates = [(c, pb.get_state())], [0.0], [None], [None]
                     step = min_step * 10
                     continue
                 path.status = "stopped"
                 if len(history) >= 3:  # enough states to tell whether the branch bends back
-                    path.fold_predicted = self._fold_ahead(arcs, history, slopes) is not None
+                    path.fold_predicted = self._fold_ahead(arcs, history, rates) is not None
                 path.message = self._blocked_message(path, control, c, result.reason)
                 info(self.comm, path.message)
                 bar.close()
