@@ -13,7 +13,7 @@ import pytest
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from workbench.cavity import P_ATM, PressureControl
+from workbench.cavity import P_ATM, GasControl, PressureControl
 from workbench.stability import InertiaProbe, classify
 from workbench.stepping import PathFollower
 from workbench.verify_sphere import SphereCase, build_problem
@@ -88,9 +88,10 @@ def test_probe_tangent_is_the_path_derivative(comm):
     # The tangent from the stability probe's factorisation (one pair of triangular solves)
     # against the central difference of two solved neighbours, (x(c + d) - x(c - d)) / 2d
     # (its error O(d^2), d = 1e-4 c): under volume control at V = 2 V0 and under pressure
-    # control at the same state (near the pressure maximum), displacement and pressure parts.
-    # Measured: 1.9e-9 (volume) and 3.7e-7 (pressure; 3.7e-5 at d = 1e-3 c: the O(d^2) of the
-    # difference) of the largest entry; tolerance 1e-5. Also under mpirun -n 2.
+    # control at the same state (near the pressure maximum) and under gas control there (the
+    # control the gas amount m, a dead volume of 2 V0), displacement and pressure parts.
+    # Measured: 1.9e-9 (volume), 3.7e-7 (pressure; 3.7e-5 at d = 1e-3 c: the O(d^2) of the
+    # difference) and 4.5e-9 (gas) of the largest entry; tolerance 1e-5. Also under mpirun -n 2.
     problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
     probe = InertiaProbe(problem)
     PathFollower(problem, show_progress=False).follow([2.0 * V0])
@@ -101,12 +102,16 @@ def test_probe_tangent_is_the_path_derivative(comm):
         dofs = problem.displacement_dofs_owned
         return comm.allreduce(float(np.max(np.abs(x[dofs]), initial=0.0)), op=MPI.MAX)
 
-    for device, c_mid in (("volume", 2.0 * V0), ("pressure", p_mid)):
+    gas = (2.0 * V0, P_ATM)  # dead volume, atmospheric pressure
+    m_mid = (p_mid + P_ATM) * (problem.cavity_volume() + gas[0])
+    for device, c_mid in (("volume", 2.0 * V0), ("pressure", p_mid), ("gas", m_mid)):
         if device == "pressure":
             problem.control = PressureControl(target=p_mid)
+        if device == "gas":
+            problem.control = GasControl(target=m_mid, dead_volume=gas[0], p_atm=gas[1])
         problem.control.target = c_mid
         problem.set_state(x_mid)
-        probe.negative_pivots(device=device)
+        probe.negative_pivots(device=device, gas=gas)
         slope = probe.tangent(device)
         other = "pressure" if device == "volume" else "volume"
         assert probe.tangent(other) is None  # not the factorised device's matrix

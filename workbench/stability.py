@@ -59,6 +59,7 @@ class InertiaProbe:
         self.matrix.setLGMap(*problem.system.A.getLGMap())
         self._block = None  # K without Dirichlet rows, when no caller provides it
         self._factored = None  # (device, state key) of the factorisation the KSP holds
+        self._p_atm = None  # the gas device's atmospheric pressure of that factorisation
 
     def negative_pivots(
         self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
@@ -92,6 +93,7 @@ class InertiaProbe:
             self.problem.system.apply_bcs(A)
             self._add_border(A, device, gas)
             self._factored = (device, self.problem.state_key())
+            self._p_atm = gas[1] if device == "gas" else None
         return self._factor_and_count(A)
 
     def tangent(self, device: str) -> np.ndarray | None:
@@ -103,15 +105,18 @@ class InertiaProbe:
         V_model the device's volume) the derivative of the equilibrium (u, p) with respect to
         the target V_t is dx/dV_t = -A^-1 e_N / k; with the pressure
         device's [[K, 0], [0, 1]], K du/dp = b (from K du - b dp = 0), so dx/dp solves
-        A w = (b, 1). ``c`` is the device's control (V or p); the gas device gives None, and
-        so does a failed or singular factorisation. Returned as this rank's part of a
-        bordered vector (indexed like ``get_state``).
+        A w = (b, 1); the gas device's row g = p_abs - m / (V + V_dead) = 0, linearised
+        (c k b^T du + dp = dm / (V + V_dead)) and scaled by -1/(k c) as in its matrix
+        [[K, -b], [-b^T, -1/(k c)]], gives dx/dm = -A^-1 e_N / (k p_abs) (c = p_abs /
+        (V + V_dead) at equilibrium). ``c`` is the device's control (V, p or m); a failed or
+        singular factorisation gives None. Returned as this rank's part of a bordered vector
+        (indexed like ``get_state``).
         """
         pb = self.problem
         valid = (
             self._factored is not None
             and self._factored[0] == device
-            and device in ("volume", "pressure")
+            and device in ("volume", "pressure", "gas")
             and self._factored[1] == pb.state_key()
         )
         if not pb.comm.allreduce(int(valid), op=MPI.MIN):
@@ -141,6 +146,8 @@ class InertiaProbe:
             return None
         if device == "volume":
             slope *= -1.0 / pb.symmetry_factor
+        elif device == "gas":
+            slope *= -1.0 / (pb.symmetry_factor * (pb.cavity_pressure() + self._p_atm))
         return slope
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
