@@ -40,6 +40,7 @@ def test_reference_scene_resolves():
         ("snap.min_shift=-1.0", "snap.min_shift"),
         ("snap.initial_shift=1000.0", "snap.initial_shift"),
         ("snap.metric='l2'", "snap.metric"),
+        ("snap.fold_kick=0.0", "snap.fold_kick"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
     ],

@@ -598,7 +598,7 @@ class DeviceCycleRunner:
     def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
         """The kick at a limit point: the shell moves on along the branch's tangent there.
 
-        The last secant, scaled to ``perturbation`` (max norm); without it the flow would
+        The last secant, scaled to ``fold_kick`` (max norm); without it the flow would
         crawl through the fold's bottleneck, driven only by the 2 min_step beyond it.
         """
         pb = self.problem
@@ -606,7 +606,7 @@ class DeviceCycleRunner:
         if scale == 0.0:
             return None
         secant = (x_fold - x_before)[: pb.system.n_owned]
-        return secant * (self.settings.relaxation.perturbation / scale)
+        return secant * (self.settings.relaxation.fold_kick / scale)
 
     def _state_of(self, index: int) -> tuple[float, float]:
         record = self.records[index]

@@ -68,6 +68,7 @@ class RelaxationSettings:
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
+        fold_kick: At a limit point, the kick along the branch's last secant (mm, max norm).
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
@@ -83,6 +84,7 @@ class RelaxationSettings:
     max_steps: int = 200
     landing_move: float = 0.05
     perturbation: float = 0.02
+    fold_kick: float = 0.1
     momentum: float = 0.8
     step_rtol: float = 1e-6
     metric: str = "stiffness"
@@ -110,6 +112,9 @@ class RelaxationSettings:
             ),
             perturbation=check_range(
                 f"{name}.perturbation", d.get("perturbation", 0.02), 0, 10, low_open=True
+            ),
+            fold_kick=check_range(
+                f"{name}.fold_kick", d.get("fold_kick", 0.1), 0, 10, low_open=True
             ),
             momentum=check_range(
                 f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
@@ -382,8 +387,11 @@ def relax(
                 + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else _newton_story(result)),
             )
             problem.set_state(x_k)
-            floor = max(floor, 2.0 * sigma)
+            # Retried at 3 sigma, the floor from then on (decaying): leaving a fold, the
+            # negative curvature the flow must stay above grew by ~1.8x per step, so a floor
+            # of 2 sigma let every other step fail (3 LUs each; README "Speed").
             sigma *= 3.0
+            floor = max(floor, sigma)
             rejected_in_row += 1
             if rejected_in_row > 1:
                 # The motion is kept over one rejection (sigma was too small for the step, the
