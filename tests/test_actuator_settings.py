@@ -40,7 +40,7 @@ def test_reference_scene_resolves():
         ("snap.min_shift=-1.0", "snap.min_shift"),
         ("snap.initial_shift=1000.0", "snap.initial_shift"),
         ("snap.metric='l2'", "snap.metric"),
-        ("snap.fold_kick=0.0", "snap.fold_kick"),
+        ("snap.fold_kick=0.0", "snap.fold_kick = 0.0 is outside the valid range"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
     ],
@@ -48,6 +48,15 @@ def test_reference_scene_resolves():
 def test_bad_values_are_named(override, message):
     with pytest.raises(SettingsError, match=message.replace(".", r"\.")):
         ActuatorSettings.from_scene(load_scene(SCENE, [override]))
+
+
+def test_optional_settings_have_their_defaults_and_can_be_set():
+    # Keys the reference scene does not list (its hash, and the stored sweep points' folders,
+    # stay as they are): their defaults, and --set reaches them.
+    s = ActuatorSettings.from_scene(load_scene(SCENE))
+    assert s.cycle.relaxation.fold_kick == 0.1
+    s = ActuatorSettings.from_scene(load_scene(SCENE, ["snap.fold_kick=0.05"]))
+    assert s.cycle.relaxation.fold_kick == 0.05
 
 
 def test_device_method_and_branching_need_the_inertia_count():

@@ -41,7 +41,12 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 OPEN_TABLES = ("petsc",)
 """Tables whose keys are free (PETSc options: PETSc itself checks them)."""
-OPTIONAL_SETTINGS = ("model.thickness_points", "geometry.clamp", "geometry.tip_cut")
+OPTIONAL_SETTINGS = (
+    "model.thickness_points",
+    "geometry.clamp",
+    "geometry.tip_cut",
+    "snap.fold_kick",
+)
 """Settings with a default that scene files need not list (``--set`` may add them): a key added
 to the reference scene would change the hash, and so the folder, of every stored sweep point."""
 
