@@ -96,3 +96,28 @@ def test_walk_positions_reproduce_the_device_paths():
     np.testing.assert_allclose(along_path(v, cycle.unloading_positions), cycle.unloading_volume)
     up = cycle.main_jump("loading")
     assert along_path(v, [up.landing_position])[0] == pytest.approx(up.to_volume)
+
+
+def test_the_kick_at_a_limit_point_is_the_last_secant_scaled_to_fold_kick():
+    # The runner's kick at a limit point (DeviceCycleRunner._secant_kick) on a stub problem:
+    # the last secant's field part (the multiplier, entry n_owned, dropped), scaled so that its
+    # largest displacement is snap.fold_kick (not snap.perturbation, the bifurcation's kick).
+    from types import SimpleNamespace
+
+    from workbench.device_cycle import CycleSettings, DeviceCycleRunner
+    from workbench.relaxation import RelaxationSettings
+
+    n = 4  # field entries; the last entry of a state is the multiplier
+    problem = SimpleNamespace(
+        system=SimpleNamespace(n_owned=n),
+        max_displacement_change=lambda a, b: float(np.max(np.abs(a[:n] - b[:n]))),
+    )
+    runner = DeviceCycleRunner.__new__(DeviceCycleRunner)
+    runner.problem = problem
+    runner.settings = CycleSettings(relaxation=RelaxationSettings(fold_kick=0.1, perturbation=0.02))
+    x_before = np.array([0.0, 1.0, 2.0, 3.0, 5.0])
+    x_fold = np.array([0.4, 1.0, 1.8, 3.1, 7.0])
+    kick = runner._secant_kick(x_fold, x_before)
+    assert kick.shape == (n,)
+    assert np.allclose(kick, (x_fold - x_before)[:n] * (0.1 / 0.4), rtol=1e-14)
+    assert runner._secant_kick(x_fold, x_fold) is None

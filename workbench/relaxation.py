@@ -67,7 +67,8 @@ class RelaxationSettings:
             curvature of Pi, so a bound keeps Newton in its basin at the price of more steps.
         max_steps: Pseudo-time steps before the snap is declared lost.
         landing_move: A static solve is tried once a step moved less than this x max_move.
-        perturbation: At a bifurcation, the kick along the critical mode (mm, max norm).
+        perturbation: At a bifurcation, the kick along the critical mode (mm, max norm); also
+            the first escape kick from a saddle (doubled at each further escape).
         fold_kick: At a limit point, the kick along the branch's last secant (mm, max norm).
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
@@ -327,8 +328,8 @@ def relax(
     escapes, escape_floor = 0, 0.0
     sigma = max(settings.initial_shift, settings.min_shift)
     # Below the most negative eigenvalue of K (M metric) the step problem is not convex and
-    # Newton fails or finds a saddle: the smallest failing sigma is remembered (floor) and
-    # approached again only slowly.
+    # Newton fails or finds a saddle: the sigma a failed step is retried at (3x the failed
+    # one) becomes the floor, which decays by 0.9 per accepted step.
     floor = 0.0
     steps, since_try = 0, 0
     message = "no stable equilibrium within the step limit"

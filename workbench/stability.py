@@ -58,8 +58,9 @@ class InertiaProbe:
         self.matrix = problem.system.A.duplicate()
         self.matrix.setLGMap(*problem.system.A.getLGMap())
         self._block = None  # K without Dirichlet rows, when no caller provides it
-        self._factored = None  # (device, state key) of the factorisation the KSP holds
-        self._p_atm = None  # the gas device's atmospheric pressure of that factorisation
+        # (device, state key, tangent scale) of the factorisation the KSP holds: the scale
+        # turns A^-1 (its right-hand side) into dx/dc (see tangent).
+        self._factored = None
 
     def negative_pivots(
         self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
@@ -83,7 +84,7 @@ class InertiaProbe:
             A.zeroEntries()
             pb._evaluate_jacobian(A)
             pb.control = control
-            self._factored = ("volume", pb.state_key())
+            self._factored = ("volume", pb.state_key(), -1.0 / pb.symmetry_factor)
         else:
             if field_block is None:
                 if self._block is None:
@@ -91,9 +92,8 @@ class InertiaProbe:
                 field_block = assemble_unconstrained(self.problem, self._block)
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
-            self._add_border(A, device, gas)
-            self._factored = (device, self.problem.state_key())
-            self._p_atm = gas[1] if device == "gas" else None
+            scale = self._add_border(A, device, gas)
+            self._factored = (device, self.problem.state_key(), scale)
         return self._factor_and_count(A)
 
     def tangent(self, device: str) -> np.ndarray | None:
@@ -116,8 +116,8 @@ class InertiaProbe:
         valid = (
             self._factored is not None
             and self._factored[0] == device
-            and device in ("volume", "pressure", "gas")
             and self._factored[1] == pb.state_key()
+            and self._factored[2] is not None  # the antisymmetric probe's: no tangent
         )
         if not pb.comm.allreduce(int(valid), op=MPI.MIN):
             return None
@@ -144,10 +144,7 @@ class InertiaProbe:
         )
         if not pb.comm.allreduce(int(usable), op=MPI.MIN):
             return None
-        if device == "volume":
-            slope *= -1.0 / pb.symmetry_factor
-        elif device == "gas":
-            slope *= -1.0 / (pb.symmetry_factor * (pb.cavity_pressure() + self._p_atm))
+        slope *= self._factored[2]
         return slope
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
@@ -158,22 +155,29 @@ class InertiaProbe:
         self.ksp.setUp()
         return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
 
-    def _add_border(self, A: PETSc.Mat, device: str = "volume", gas=None) -> None:
-        """The device's border (volume: column -V', row -V'^T, g = -(V - V_t)/k, g_V k = -1)."""
+    def _add_border(self, A: PETSc.Mat, device: str = "volume", gas=None) -> float:
+        """The device's border (volume: column -V', row -V'^T, g = -(V - V_t)/k, g_V k = -1).
+
+        Returns the scale of the device's tangent (:meth:`tangent`): -1/k (volume), 1
+        (pressure), -1/(k p_abs) (gas).
+        """
         pb = self.problem
         system = pb.system
+        k = pb.symmetry_factor
         if device == "pressure":  # p fixed: the field block alone, a unit corner
             row = np.zeros(system.n_global) if system.owns_multiplier else None
             system.add_border(A, np.zeros(system.n_owned), row, 1.0)
-            return
+            return 1.0
         _, d_volume, _ = pb._pieces()
         full = system.gather_to_owner(d_volume)
-        corner = 0.0
+        corner, scale = 0.0, -1.0 / k
         if device == "gas":
             dead_volume, p_atm = gas
-            c = (pb.cavity_pressure() + p_atm) / (pb.cavity_volume() + dead_volume)
-            corner = -1.0 / (pb.symmetry_factor * c)
+            p_abs = pb.cavity_pressure() + p_atm
+            corner = -(pb.cavity_volume() + dead_volume) / (k * p_abs)  # -1/(k c)
+            scale = -1.0 / (k * p_abs)
         system.add_border(A, -d_volume, None if full is None else -full, corner)
+        return scale
 
     def destroy(self) -> None:
         self.ksp.destroy()
@@ -220,6 +224,7 @@ class AntisymmetricProbe(InertiaProbe):
 
     def _add_border(self, A: PETSc.Mat, device=None, gas=None) -> None:
         super()._add_border(A, "pressure")  # the pressure frozen and decoupled
+        return None  # no path tangent: not the path's own matrix
 
 
 def assemble_unconstrained(problem, matrix: PETSc.Mat) -> PETSc.Mat:
