@@ -132,3 +132,27 @@ def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
     bad = load_study(write_study(tmp_path, refine.replace("0.35", "-1.0") + body))
     with pytest.raises(SettingsError, match=r"study\.refine at \{'geometry\.s': 0\.0\}"):
         bad.points()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "measured_s"),
+    [
+        # Session 17, this 2-core machine, 1 rank, the volume cycle, mirror probe off (the
+        # model's coefficient comes from the first; the others are its predictions).
+        (["mesh.size=0.5"], 264.7),
+        (["mesh.size=0.35"], 617.9),  # cells^1.2 predicts 2.36x of 0.5, measured 2.33x
+        (["mesh.size=0.5", "model.formulation='shell'"], 97.2),
+    ],
+)
+def test_the_cost_model_predicts_measured_cycle_times(overrides, measured_s):
+    # The dry run's and the ETA's estimate before any point of a sweep has finished, against
+    # measured wall times of the reference scene's cycle: within 15 % (the runs' own spread
+    # beside other jobs is ~15 %).
+    from workbench.commands.run import load_scene
+    from workbench.study import estimate_cost
+
+    scene = load_scene("studies/scenes/eccentric_dome.toml", [*overrides, "stability.mirror=false"])
+    assert estimate_cost(scene) == pytest.approx(measured_s, rel=0.15)
+    # The mirror probe (a second LDL^T per state) makes a point dearer.
+    with_probe = load_scene("studies/scenes/eccentric_dome.toml", overrides)
+    assert estimate_cost(with_probe) > 1.1 * estimate_cost(scene)

@@ -328,22 +328,34 @@ def validate_scene(scene: dict) -> None:
         ActuatorSettings.from_scene(scene)
 
 
-# Cost model of one actuator point on one rank: wall time ~ C (cells)^1.2, cells of the half
-# model ~ 9.5 (D / size)^2 (measured: D = 10, size 0.5 -> 3797 cells; 0.3 -> 9486). C is
-# calibrated on the finished points of a sweep (see workbench.sweep); this default is from the
-# reference scene at size 0.5 (500 s on a loaded 2-core machine).
+# Cost model of one actuator point on one rank: wall time ~ C cells^1.2 x the model's factor,
+# cells of the half model ~ 9.5 (D / size)^2 (measured: D = 10, size 0.5 -> 3797 cells; 0.35 ->
+# 7191; 0.3 -> 9486). C is calibrated on the finished points of a sweep (see workbench.sweep);
+# this default is the reference scene's volume cycle with the solid at size 0.5, one rank, the
+# mirror probe off (session 17: 265 s; at size 0.35 618 s, 2.33x, where cells^1.2 says 2.36x).
+# The shell's cycle takes 0.37 of the solid's at size 0.5 (97 s) and 0.44 at 0.35 (session 14);
+# the mirror probe (a second LDL^T per state) adds 17-20 % (the probe's share of those runs).
 COST_PER_CELL_POWER = 1.2
-DEFAULT_COST_COEFFICIENT = 500.0 / 3797.0**COST_PER_CELL_POWER
+DEFAULT_COST_COEFFICIENT = 265.0 / 3797.0**COST_PER_CELL_POWER
+SHELL_COST_FACTOR = 0.4
+MIRROR_PROBE_COST_FACTOR = 1.18
 
 
 def cost_model(scene: dict) -> float:
-    """Relative cost of a point (estimated cells ** 1.2), for ordering and the ETA."""
+    """Relative cost of a point (estimated cells ** 1.2 x the model's factor), for the ETA."""
     geometry, mesh = scene.get("geometry", {}), scene.get("mesh", {})
+    model = scene.get("model", {})
     diameter, size = float(geometry.get("D", 10.0)), float(mesh.get("size", 0.5))
     cells = 9.5 * (diameter / size) ** 2
-    if scene.get("model", {}).get("variant", "half") == "full":
+    full = model.get("variant", "half") == "full"
+    if full:
         cells *= 2.0
-    return cells**COST_PER_CELL_POWER
+    cost = cells**COST_PER_CELL_POWER
+    if model.get("formulation") == "shell":
+        cost *= SHELL_COST_FACTOR
+    if not full and scene.get("stability", {}).get("mirror", True) is not False:
+        cost *= MIRROR_PROBE_COST_FACTOR
+    return cost
 
 
 def estimate_cost(scene: dict, coefficient: float = DEFAULT_COST_COEFFICIENT) -> float:
