@@ -11,7 +11,7 @@ import pytest
 from petsc4py import PETSc
 
 from workbench.bordered import SolveResult
-from workbench.cavity import GasControl, VolumeControl
+from workbench.cavity import P_ATM, GasControl, VolumeControl
 from workbench.config import SettingsError
 from workbench.exact import thick_sphere_pressure
 from workbench.problem import Formulation
@@ -214,6 +214,39 @@ def test_the_probes_tangent_makes_the_fold_guard_cheaper(comm):
         probe.destroy()
     assert counts[True][2] == pytest.approx(counts[False][2], rel=1e-4)
     assert counts[True][0] <= counts[False][0] and counts[True][1] < counts[False][1]
+
+
+def test_the_probes_gas_tangent_makes_gas_control_cheaper(comm):
+    # Gas control of the sphere (V_dead = 50 V0) up to 0.9 of the way to its limit point m*
+    # in 7 requested steps, the tangents from the probe's gas factorisation (the device
+    # cycle's wiring) or none: the same end state (solver tolerance) in fewer Newton
+    # iterations with them (measured: 7 states, 15 iterations against 19).
+    counts, ends = {}, {}
+    for use in (False, True):
+        case = SphereCase(size=0.4, control="gas", dead_volume_ratio=50.0)
+        problem, _ = build_problem(comm, case)
+        gas = (problem.control.dead_volume, problem.control.p_atm)
+        probe = InertiaProbe(problem)
+        follower = PathFollower(
+            problem,
+            StepSettings(),
+            on_point=lambda pb, point, probe=probe, gas=gas: probe.negative_pivots(
+                device="gas", gas=gas
+            ),
+            show_progress=False,
+            tangent=(lambda probe=probe: probe.tangent("gas")) if use else None,
+        )
+        probe.negative_pivots(device="gas", gas=gas)  # the rest state's tangent
+        volumes = np.linspace(V0, 5.0 * V0, 4001)
+        m = (thick_sphere_pressure(volumes, 1.0, 1.1, 1.0) + P_ATM) * (volumes + gas[0])
+        m_rest, m_star = float(problem.control.target), float(np.max(m))
+        path = follower.follow(np.linspace(m_rest, m_rest + 0.9 * (m_star - m_rest), 8)[1:])
+        assert path.status == "complete"
+        counts[use] = (len(path.points), sum(p.iterations for p in path.points))
+        ends[use] = problem.cavity_volume()
+        probe.destroy()
+    assert ends[True] == pytest.approx(ends[False], rel=1e-9)
+    assert counts[True][1] < counts[False][1]
 
 
 def test_towards_a_fold_no_step_returns_to_a_control_that_failed(comm, monkeypatch):
