@@ -105,6 +105,33 @@ def test_bad_study_files_are_rejected_naming_the_problem(tmp_path, body, message
     assert message in str(err.value)
 
 
+def test_optional_settings_can_be_axes_and_refined(tmp_path):
+    # An optional setting (workbench.config.OPTIONAL_SETTINGS) need not be in the base scene to
+    # be an axis, a derived or a refined setting: each point's scene gets it, validated as a
+    # --set would be (snap.fold_kick must be in (0, 10] mm).
+    body = (
+        '[study.refine]\nset = {"model.thickness_points" = 4}\n'
+        '[axes]\n"snap.fold_kick" = [0.05, 0.2, 20.0]\n'
+    )
+    study = load_study(write_study(tmp_path, body))
+    points = study.points()
+    assert "fold_kick" not in study.base_scene["snap"]
+    assert [p.scene["snap"]["fold_kick"] for p in points] == [0.05, 0.2, 20.0]
+    assert points[0].refined_scene["model"]["thickness_points"] == 4
+    assert len({p.point_id for p in points}) == 3
+    assert points[0].invalid is None
+    assert "snap.fold_kick = 20.0" in points[2].invalid
+    derived = '[study.derived]\n"snap.fold_kick" = "0.5 * geometry.t"\n'
+    derived += '[axes]\n"geometry.t" = [0.2]\n'
+    point = load_study(write_study(tmp_path, derived)).points()[0]
+    assert point.scene["snap"]["fold_kick"] == pytest.approx(0.1)
+    # Their types hold: an integer setting takes integers, a text setting is no axis.
+    with pytest.raises(SettingsError, match=r"\[1\.5\] are not integers"):
+        load_study(write_study(tmp_path, '[axes]\n"model.thickness_points" = [2, 1.5]\n'))
+    with pytest.raises(SettingsError, match="geometry.clamp takes str values"):
+        load_study(write_study(tmp_path, '[axes]\n"geometry.clamp" = [1.0]\n'))
+
+
 def test_axis_values_and_expressions():
     assert axis_values("x", {"start": 0.0, "stop": 1.0, "num": 5}) == [0, 0.25, 0.5, 0.75, 1.0]
     assert axis_values("x", {"start": 1.0, "stop": 1.0, "num": 1}) == [1.0]

@@ -41,14 +41,15 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
 
 OPEN_TABLES = ("petsc",)
 """Tables whose keys are free (PETSc options: PETSc itself checks them)."""
-OPTIONAL_SETTINGS = (
-    "model.thickness_points",
-    "geometry.clamp",
-    "geometry.tip_cut",
-    "snap.fold_kick",
-)
-"""Settings with a default that scene files need not list (``--set`` may add them): a key added
-to the reference scene would change the hash, and so the folder, of every stored sweep point."""
+OPTIONAL_SETTINGS = {
+    "model.thickness_points": int,
+    "geometry.clamp": str,
+    "geometry.tip_cut": str,
+    "snap.fold_kick": float,
+}
+"""Settings with a default that scene files need not list (``--set``, a study's ``[study.set]``,
+axes, derived and refined settings may add them), with the type of their values: a key added to
+the reference scene would change the hash, and so the folder, of every stored sweep point."""
 
 
 def apply_overrides(tree: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.config import (
+    OPTIONAL_SETTINGS,
     SettingsError,
     apply_overrides,
     check_choice,
@@ -90,6 +91,23 @@ def get_setting(scene: dict, dotted: str) -> Any:
             raise SettingsError(f"unknown setting {dotted!r}: the base scene has no such key")
         node = node[part]
     return node
+
+
+def setting_type(scene: dict, dotted: str) -> type:
+    """The type of the values a study may give a setting (its axes, derived and refined keys).
+
+    That of the scene's value, or, where the scene omits it, an optional setting's
+    (:data:`workbench.config.OPTIONAL_SETTINGS`).
+
+    Raises:
+        SettingsError: The key is neither in the scene nor an optional setting (named).
+    """
+    try:
+        return type(get_setting(scene, dotted))
+    except SettingsError:
+        if dotted in OPTIONAL_SETTINGS:
+            return OPTIONAL_SETTINGS[dotted]
+        raise
 
 
 def is_number(value: Any) -> bool:
@@ -399,14 +417,14 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         raise SettingsError(f"{path}: [axes] is empty: give at least one scene key to vary")
     axes = {}
     for key, spec in axes_table.items():
-        base_value = get_setting(base, key)
-        if not is_number(base_value):
+        kind = setting_type(base, key)
+        if kind not in (int, float):
             raise SettingsError(
-                f"axes.{key}: the scene's {key} = {base_value!r} is not a number; only numeric "
+                f"axes.{key}: {key} takes {kind.__name__} values, not numbers; only numeric "
                 "settings can be swept"
             )
         values = axis_values(key, spec)
-        if isinstance(base_value, int):  # an integer setting (e.g. an iteration count)
+        if kind is int:  # an integer setting (e.g. an iteration count)
             bad = [v for v in values if not float(v).is_integer()]
             if bad:
                 raise SettingsError(f"axes.{key}: {bad} are not integers, as {key} must be")
@@ -417,7 +435,7 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         raise SettingsError(f"study.combine = 'zip' needs axes of equal length, got {lengths}")
     derived = flatten(table.get("derived", {}))
     for key, text in derived.items():
-        get_setting(base, key)
+        setting_type(base, key)
         if key in axes:
             raise SettingsError(f"study.derived.{key}: the key is also an axis")
         if not isinstance(text, str):
@@ -464,7 +482,7 @@ def _refine_table(table: dict, base: dict) -> tuple[dict[str, Any], list[str]]:
         raise SettingsError("study.refine.set is empty: give the settings of the second attempt")
     for key in settings:
         try:
-            get_setting(base, key)
+            setting_type(base, key)
         except SettingsError as exc:
             raise SettingsError(f"study.refine.set: {exc}") from exc
     when = table.get("when", [""])
