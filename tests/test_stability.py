@@ -84,6 +84,60 @@ def test_device_borders_count_what_the_path_slope_formulas_count(comm):
 
 
 @pytest.mark.mpi
+def test_the_newton_factorisation_is_the_probe_of_the_state_it_reached(comm):
+    # Under volume control the solver factorises the probe's matrix [[K, -b], [-b^T, 0]] by
+    # LDL^T (MUMPS, no ScaLAPACK root: the inertia exact also on 2 ranks). With Jacobian
+    # reuse (as the actuator's cycles run) its last fresh Jacobian is at an iterate x_j next
+    # to the converged state; it stands for the state's probe: the same count, and a tangent
+    # refined against the state's own matrix to within 2e-4 of the probe's (measured 6.1e-5,
+    # the refinement stops at a correction of 1e-3; A_j^-1 alone: 1.3e-2). It does not
+    # stand for a state far from x_j (the window: 10 % of the step from the last counted
+    # state), and pressure control (a non-symmetric Jacobian) is factorised by LU. Also
+    # under mpirun -n 2.
+    problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
+    problem.system.enable_jacobian_reuse(0.5, 5)
+    probe = InertiaProbe(problem)
+    assert probe.newton_count("volume") is None  # nothing counted yet
+    at_rest = probe.negative_pivots()
+    x_rest = problem.get_state()
+    PathFollower(problem, show_progress=False).follow([1.5 * V0])
+    system = problem.system
+    pc = system.snes.getKSP().getPC()
+    assert pc.getType() == "cholesky"
+    x_j, count, serial = system.factorisation("volume")
+    assert count == at_rest
+    assert probe.newton_count("volume") == at_rest
+    assert probe.newton_count("pressure") is None
+    newton_slope = probe.tangent("volume")
+    rhs, w = probe.matrix.createVecs()
+    rhs.set(0.0)
+    if system.owns_multiplier:
+        rhs.setValue(system.n_global, 1.0)
+    rhs.assemble()
+    assert system.solve_with_factorisation(serial, rhs, w)
+    unrefined = -w.getArray(readonly=True) / problem.symmetry_factor
+    x_end = problem.get_state()
+    assert problem.max_displacement_change(x_end, x_j) > 0.0  # x_j is not the state
+    assert probe.negative_pivots() == at_rest
+    slope = probe.tangent("volume")
+    size = problem.max_displacement(slope)
+    assert problem.max_displacement(newton_slope - slope) < 2e-4 * size
+    assert problem.max_displacement(unrefined - slope) > 1e-3 * size  # refinement needed
+    # Halfway back: the factorisation's iterate lies half a step away, outside the window.
+    problem.set_state(0.5 * (x_rest + x_end))
+    assert probe.newton_count("volume") is None
+    problem.set_state(x_end)
+    assert probe.newton_count("volume") == at_rest  # counted at this very state
+    problem.control = PressureControl(target=problem.cavity_pressure())
+    assert problem.solve().converged
+    assert pc.getType() == "lu"
+    assert system.factorisation("volume") is None
+    for vec in (rhs, w):
+        vec.destroy()
+    probe.destroy()
+
+
+@pytest.mark.mpi
 def test_probe_tangent_is_the_path_derivative(comm):
     # The tangent from the stability probe's factorisation (one pair of triangular solves)
     # against the central difference of two solved neighbours, (x(c + d) - x(c - d)) / 2d

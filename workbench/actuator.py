@@ -728,11 +728,17 @@ def trace(
             n_neg = n_anti = -1
             device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
             if probe is not None:
-                # One assembly of K per state; each probe applies its own Dirichlet rows and
-                # border.
-                field_block = assemble_unconstrained(problem, block)
+                # One assembly of K per state (with the mirror probe, or where the probe
+                # factorises); each probe applies its own Dirichlet rows and border.
+                field_block = None
+                if mirror_probe is not None:
+                    field_block = assemble_unconstrained(problem, block)
                 n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
+                if n_neg is None:  # the Newton solver's LDL^T, where it stands for the state
+                    n_neg = probe.newton_count(device, field_block)
                 if n_neg is None:
+                    if field_block is None:
+                        field_block = assemble_unconstrained(problem, block)
                     n_neg = probe.negative_pivots(field_block, device, gas)
                 n_neg += shift.get(device, 0)
                 if mirror_probe is not None:
@@ -842,6 +848,10 @@ def trace(
                 settings.dead_volume,
                 settings.p_atm,
             )
+    probe_work = {
+        "probe_factorisations": sum(p.factorisations for p, _ in probes if p is not None),
+        "probe_counts_from_newton": sum(p.newton_counts for p, _ in probes if p is not None),
+    }
     for p, block in probes:
         if p is not None:
             p.destroy()
@@ -861,6 +871,7 @@ def trace(
         "stability": stability,
         "mirror_symmetry": verdict,
         "time_stability_s": timing["stability"],
+        **probe_work,
         "status": outcome["status"],
         "message": outcome["message"],
         "branch_events": [] if device_method else outcome["events"],
@@ -1207,6 +1218,9 @@ def summarize(result: dict, settings: ActuatorSettings, coarse: dict | None = No
         "mirror_symmetry": result["mirror_symmetry"],
         "compression": compression_summary(result["arrays"], result["rest_volume"]),
         "time_stability_s": result["time_stability_s"],
+        # LDL^T factorisations of the probes, and states counted from the Newton solver's
+        "probe_factorisations": result["probe_factorisations"],
+        "probe_counts_from_newton": result["probe_counts_from_newton"],
         "dofs": result["dofs"],
         "dofs_full_model": result.get("dofs_full_model"),
         "cells": result["cells"],

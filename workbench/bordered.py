@@ -12,6 +12,12 @@ indices, the border is added with global indices. The pattern never changes, so 
 symbolic factorisation across Newton iterations and load steps. (MatNest -> AIJ conversion crashes
 in this PETSc build, which is why the matrix is assembled directly.)
 
+A symmetric Jacobian (the physics says which: volume control gives [[K, -V'], [-V'^T, 0]], its
+volume row scaled by -1/k) is factorised by MUMPS LDL^T instead of LU (half the flops), with the
+root front factorised without ScaLAPACK (ICNTL(13) = 1), so that its count of negative pivots is
+the exact inertia of the matrix also in parallel: the factorisation a solve ends with is then
+also a stability probe of the state next to it (:meth:`BorderedSystem.factorisation`).
+
 Jacobian reuse (:meth:`BorderedSystem.enable_jacobian_reuse`, off by default): one Newton
 iteration costs a Jacobian assembly plus a numerical LU, an iteration with the last factorisation
 (a chord iteration) only a residual and two triangular solves, about 15x less on the actuator. The
@@ -46,6 +52,7 @@ DEFAULT_SNES_OPTIONS = {
     "ksp_type": "preonly",
     "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
+    "mat_mumps_icntl_13": 1,  # no ScaLAPACK root: an LDL^T's inertia is exact in parallel
     "mat_mumps_icntl_14": 200,
     "mat_mumps_icntl_24": 1,
 }
@@ -171,8 +178,15 @@ class BorderedSystem:
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
         self.snes = snes
+        # LDL^T for symmetric Jacobians where the options ask for MUMPS' LU (the default);
+        # another solver chosen in the options is used as it is.
+        self._ldlt_allowed = (
+            self.options.get("pc_type") == "lu"
+            and self.options.get("pc_factor_mat_solver_type") == "mumps"
+        )
         self.timings = SolverTimings()
         self.reuse_ratio = 0.0  # 0: a fresh Jacobian every iteration (plain Newton)
+        self._symmetric = False  # the current solve's Jacobian is factorised by LDL^T
         self.max_jacobians = 0
         self._norms: list[float] = []  # residual norms of the current solve
         self._fresh: list[bool] = []  # per iteration: was the Jacobian rebuilt
@@ -182,6 +196,13 @@ class BorderedSystem:
         self.evaluate_residual: Callable[[PETSc.Vec], None] | None = None
         self.evaluate_jacobian: Callable[[PETSc.Mat], None] | None = None
         self.update_state: Callable[[PETSc.Vec], None] | None = None
+        # Whether the Jacobian of the current setting is symmetric, and which matrix it is
+        # (a name, e.g. "volume", if it is one a stability probe factorises too, else None).
+        self.jacobian_is_symmetric: Callable[[], bool] = lambda: False
+        self.jacobian_kind: Callable[[], str | None] = lambda: None
+        # (kind, iterate, serial) of the LDL^T the KSP holds: the matrix kind, this rank's
+        # array of the iterate it was assembled at, and the count of fresh Jacobians then.
+        self._factor: tuple[str, np.ndarray, int] | None = None
 
     def enable_jacobian_reuse(self, ratio: float, max_jacobians: int) -> None:
         """Keep the last factorisation while it contracts the residual (see module docstring).
@@ -294,6 +315,10 @@ class BorderedSystem:
         P.assemble()
         self._fresh.append(True)
         self.timings.jacobians += 1
+        kind = self.jacobian_kind() if self._symmetric else None
+        self._factor = None
+        if kind is not None:
+            self._factor = (kind, x.getArray(readonly=True).copy(), self.timings.jacobians)
         self.timings.jacobian += time.perf_counter() - t0
 
     def _convergence_test(self, snes, its, norms):
@@ -319,6 +344,46 @@ class BorderedSystem:
             if len(self._norms) < 2 or self._norms[-1] > self.reuse_ratio * self._norms[-2]:
                 return reason.DIVERGED_MAX_IT
         return reason.ITERATING
+
+    def _choose_factorisation(self) -> None:
+        """LDL^T (PETSc's "cholesky" with MUMPS) for a symmetric Jacobian, else LU."""
+        self._symmetric = self._ldlt_allowed and self.jacobian_is_symmetric()
+        want = PETSc.PC.Type.CHOLESKY if self._symmetric else PETSc.PC.Type.LU
+        pc = self.snes.getKSP().getPC()
+        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, self._symmetric)
+        if self._ldlt_allowed and pc.getType() != want:
+            pc.setType(want)
+            pc.setFactorSolverType("mumps")
+            self._factor = None
+
+    def factorisation(self, kind: str) -> tuple[np.ndarray, int, int] | None:
+        """The LDL^T of a ``kind`` Jacobian the solver holds, as a stability probe (collective).
+
+        Returns (the iterate it was assembled at, this rank's array; its count of negative
+        pivots, MUMPS INFOG(12); its serial, for :meth:`solve_with_factorisation`), or None if
+        the last fresh Jacobian was not of that kind or its factorisation failed or had null
+        pivots (INFOG(28), ICNTL(24)).
+        """
+        if self._factor is None or self._factor[0] != kind:
+            return None
+        pc = self.snes.getKSP().getPC()
+        ok = int(pc.getFailedReason()) == int(PETSc.PC.FailedReason.NOERROR)
+        count = -1
+        if ok:
+            factor = pc.getFactorMatrix()
+            ok = factor.getMumpsInfog(1) >= 0 and factor.getMumpsInfog(28) == 0
+            count = int(factor.getMumpsInfog(12))
+        if not self.comm.allreduce(int(ok), op=MPI.MIN):
+            return None
+        return self._factor[1], count, self._factor[2]
+
+    def solve_with_factorisation(self, serial: int, rhs: PETSc.Vec, w: PETSc.Vec) -> bool:
+        """Solve A w = rhs with the held factorisation if it is still the one of ``serial``."""
+        if self._factor is None or self._factor[2] != serial:
+            return False
+        ksp = self.snes.getKSP()
+        ksp.solve(rhs, w)
+        return ksp.getConvergedReason() > 0
 
     def factor_failure(self) -> tuple[str, int] | None:
         """Why the last factorisation failed, None if it did not.
@@ -360,6 +425,7 @@ class BorderedSystem:
             options[key] = margin
             done = f"MUMPS workspace margin ICNTL(14) raised to {margin} %, " + done
         self.snes.getKSP().reset()
+        self._factor = None
         return done
 
     def solve(self) -> SolveResult:
@@ -376,6 +442,7 @@ class BorderedSystem:
         """
         t0 = time.perf_counter()
         r0, j0 = self.timings.residual, self.timings.jacobian
+        self._choose_factorisation()
         ratio = self.reuse_ratio
         guess = self.x.copy()
         its = 0

@@ -25,7 +25,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from workbench.bordered import BorderedSystem, SolveResult
-from workbench.cavity import cavity_volume_form
+from workbench.cavity import VolumeControl, cavity_volume_form
 from workbench.config import SettingsError, check_choice, check_keys
 from workbench.materials import NeoHookean
 
@@ -221,6 +221,7 @@ class CavityProblem:
         self._d_volume = fem.form(d_volume, jit_options=jit)
         self._jacobian = fem.form(jacobian, jit_options=jit)
 
+        self._extra_residual = extra_residual
         fdim = mesh.topology.dim - 1
         mesh.topology.create_connectivity(fdim, mesh.topology.dim)
         self.bcs = []
@@ -249,6 +250,8 @@ class CavityProblem:
         self.system.update_state = self._update_state
         self.system.evaluate_residual = self._evaluate_residual
         self.system.evaluate_jacobian = self._evaluate_jacobian
+        self.system.jacobian_is_symmetric = self._jacobian_is_symmetric
+        self.system.jacobian_kind = self._jacobian_kind
         self._b = fem_petsc.create_vector(self.space)
         self._dv = fem_petsc.create_vector(self.space)
         self._cache_key = None
@@ -444,6 +447,23 @@ class CavityProblem:
         # model do not change the device's volume): then the border column is zero as well.
         column = -d_volume if getattr(self.control, "couples_volume", True) else 0.0 * d_volume
         self.system.add_border(A, column, row, corner)
+
+    def _jacobian_is_symmetric(self) -> bool:
+        """Volume control's Jacobian [[K - p V'', -V'], [-V'^T, 0]] is symmetric.
+
+        (K - p V'' is the Hessian of Pi_s - p V; the volume row -(V - V_t)/k gives -V'^T.) An
+        extra residual term keeps it symmetric only if it says so (``symmetric_jacobian``).
+        """
+        extra = self._extra_residual
+        return isinstance(self.control, VolumeControl) and (
+            extra is None or getattr(extra, "symmetric_jacobian", False)
+        )
+
+    def _jacobian_kind(self) -> str | None:
+        """The kind "volume" where the Jacobian is the volume probe's matrix (no extra term)."""
+        extra = self._extra_residual
+        acting = extra is not None and getattr(extra, "active", True)
+        return "volume" if isinstance(self.control, VolumeControl) and not acting else None
 
     # -- quantities of interest -------------------------------------------------------------
 

@@ -142,8 +142,16 @@ class RelaxationTerm:
     Function of the state's space, so a snap recompiles nothing.
     """
 
+    symmetric_jacobian = True
+    """sigma D is symmetric: with volume control the Jacobian stays symmetric (LDL^T)."""
+
     def __init__(self, metric: str = "stiffness"):
         self.metric = metric
+
+    @property
+    def active(self) -> bool:
+        """Whether the term acts (sigma != 0): at sigma = 0 the problem is the static one."""
+        return float(self.shift.value) != 0.0
 
     def __call__(self, ctx) -> ufl.Form:
         space = ctx.space

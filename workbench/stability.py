@@ -40,6 +40,17 @@ INERTIA_OPTIONS = {
 }
 
 
+NEWTON_PROBE_WINDOW = 0.1
+"""The Newton solver's LDL^T counts for a state if it was assembled within this fraction of the
+step to the state (see :meth:`InertiaProbe.newton_count`)."""
+
+
+TANGENT_REFINEMENTS = 5
+TANGENT_REFINEMENT_TOLERANCE = 1e-3
+"""Iterative refinement of a tangent from the Newton solver's factorisation (at most so many
+steps, until the correction is this fraction of the tangent)."""
+
+
 class InertiaProbe:
     """Negative-pivot counts of the volume-controlled Jacobian of a CavityProblem.
 
@@ -58,9 +69,52 @@ class InertiaProbe:
         self.matrix = problem.system.A.duplicate()
         self.matrix.setLGMap(*problem.system.A.getLGMap())
         self._block = None  # K without Dirichlet rows, when no caller provides it
-        # (device, state key, tangent scale) of the factorisation the KSP holds: the scale
-        # turns A^-1 (its right-hand side) into dx/dc (see tangent).
+        # (device, state key, tangent scale, Newton's serial) of the factorisation the KSP
+        # holds (or, with a serial, the Newton solver's): the scale turns A^-1 (its
+        # right-hand side) into dx/dc (see tangent).
         self._factored = None
+        # (count, this rank's state array, state key) of the last volume-device count.
+        self._last_volume = None
+        self._tangent_block = (None, None)  # (K of a state without conditions, its key)
+        self.factorisations = 0  # LDL^T factorisations of this probe
+        self.newton_counts = 0  # counts taken from the Newton solver's factorisation
+
+    def newton_count(self, device: str, field_block: PETSc.Mat | None = None) -> int | None:
+        """The volume device's count from the Newton solver's factorisation (collective).
+
+        None where it does not stand for the current state: count with :meth:`negative_pivots`.
+        ``field_block`` (as for :meth:`negative_pivots`, if the caller has it) saves an
+        assembly when the :meth:`tangent` is refined.
+
+        The solver factorises the same matrix by LDL^T at an iterate x_j of the solve that
+        reached this state x (``BorderedSystem.factorisation``); its inertia is that of x unless
+        an eigenvalue crosses zero between x_j and x. It is taken if x_j lies within
+        :data:`NEWTON_PROBE_WINDOW` of the step from the last counted state to x (max norm of
+        the displacement) and the count is the last one: a change of the count is always
+        counted at x itself, and a crossing inside the window is found at the next state.
+        """
+        last = self._last_volume
+        if device != "volume" or last is None:
+            return None
+        pb = self.problem
+        x = pb.get_state()
+        key = pb.state_key()
+        factored_here = self._factored is not None and self._factored[:2] == ("volume", key)
+        if pb.comm.allreduce(int(key == last[2] and factored_here), op=MPI.MIN):
+            return last[0]  # counted at this very state (e.g. the landing of a snap)
+        held = pb.system.factorisation("volume")
+        if held is None:
+            return None
+        x_j, count, serial = held
+        window = pb.max_displacement_change(x, x_j)
+        step = pb.max_displacement_change(x, last[1])
+        if count != last[0] or window > NEWTON_PROBE_WINDOW * step:
+            return None
+        self._factored = ("volume", key, -1.0 / pb.symmetry_factor, serial)
+        self._last_volume = (count, x, key)
+        self._tangent_block = (field_block, key)
+        self.newton_counts += 1
+        return count
 
     def negative_pivots(
         self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
@@ -79,12 +133,8 @@ class InertiaProbe:
         A = self.matrix
         if field_block is None and device == "volume":
             pb = self.problem
-            control = pb.control
-            pb.control = VolumeControl(target=pb.cavity_volume())
-            A.zeroEntries()
-            pb._evaluate_jacobian(A)
-            pb.control = control
-            self._factored = ("volume", pb.state_key(), -1.0 / pb.symmetry_factor)
+            self._assemble_volume_matrix()
+            self._factored = ("volume", pb.state_key(), -1.0 / pb.symmetry_factor, None)
         else:
             if field_block is None:
                 if self._block is None:
@@ -93,8 +143,11 @@ class InertiaProbe:
             field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
             self.problem.system.apply_bcs(A)
             scale = self._add_border(A, device, gas)
-            self._factored = (device, self.problem.state_key(), scale)
-        return self._factor_and_count(A)
+            self._factored = (device, self.problem.state_key(), scale, None)
+        count = self._factor_and_count(A)
+        if device == "volume":
+            self._last_volume = (count, self.problem.get_state(), self.problem.state_key())
+        return count
 
     def tangent(self, device: str) -> np.ndarray | None:
         """The equilibrium path's tangent dx/dc at the current state (collective).
@@ -129,23 +182,74 @@ class InertiaProbe:
             arr[: system.n_owned] = pb._pieces()[1]
         if system.owns_multiplier:
             arr[system.n_owned] = 1.0
-        self.ksp.solve(rhs, w)
+        serial = self._factored[3]
+        if serial is None:
+            self.ksp.solve(rhs, w)
+            factor = self.ksp.getPC().getFactorMatrix()
+            # A failed factorisation (its solve gives Inf/NaN) or one with null pivots (MUMPS
+            # ICNTL(24): the matrix singular to working precision, at a critical point) has
+            # no usable tangent.
+            solved = self.ksp.getConvergedReason() > 0 and factor.getMumpsInfog(28) == 0
+        else:  # the Newton solver's factorisation (checked when it was taken)
+            solved = self._refined_solve(serial, rhs, w)
         slope = w.getArray(readonly=True).copy()
         rhs.destroy()
         w.destroy()
-        # A failed factorisation (its solve gives Inf/NaN) or one with null pivots (MUMPS
-        # ICNTL(24): the matrix singular to working precision, at a critical point) has no
-        # usable tangent.
-        factor = self.ksp.getPC().getFactorMatrix()
-        usable = (
-            self.ksp.getConvergedReason() > 0
-            and factor.getMumpsInfog(28) == 0
-            and bool(np.all(np.isfinite(slope)))
-        )
+        usable = solved and bool(np.all(np.isfinite(slope)))
         if not pb.comm.allreduce(int(usable), op=MPI.MIN):
             return None
         slope *= self._factored[2]
         return slope
+
+    def _assemble_volume_matrix(self) -> PETSc.Mat:
+        """The volume device's [[K, -b], [-b^T, 0]] at the current state, in :attr:`matrix`.
+
+        From the field block :meth:`newton_count` was given at this state, if any.
+        """
+        pb, A = self.problem, self.matrix
+        block, key = self._tangent_block
+        if block is not None and pb.comm.allreduce(int(key == pb.state_key()), op=MPI.MIN):
+            block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+            pb.system.apply_bcs(A)
+            self._add_border(A, "volume")
+        else:
+            control = pb.control
+            pb.control = VolumeControl(target=pb.cavity_volume())
+            A.zeroEntries()
+            pb._evaluate_jacobian(A)
+            pb.control = control
+        A.assemble()
+        return A
+
+    def _refined_solve(self, serial: int, rhs: PETSc.Vec, w: PETSc.Vec) -> bool:
+        """Solve A w = rhs, A this state's matrix, with the Newton solver's LDL^T of A_j.
+
+        A_j is A at an iterate next to the state: iterative refinement w <- w + A_j^-1 (rhs -
+        A w) until the correction is below :data:`TANGENT_REFINEMENT_TOLERANCE` of w (max norm
+        of the displacement), at most :data:`TANGENT_REFINEMENTS` times. Without it the
+        tangent is A_j's, and the predictor's miss doubles (measured on the reference dome).
+        """
+        system, pb = self.problem.system, self.problem
+        if not system.solve_with_factorisation(serial, rhs, w):
+            return False
+        A = self._assemble_volume_matrix()
+        r, dw = rhs.duplicate(), w.duplicate()
+        ok = True
+        for _ in range(TANGENT_REFINEMENTS):
+            A.mult(w, r)
+            r.aypx(-1.0, rhs)  # r = rhs - A w
+            ok = system.solve_with_factorisation(serial, r, dw)
+            if not ok:
+                break
+            w.axpy(1.0, dw)
+            size = pb.max_displacement(w.getArray(readonly=True))
+            if pb.max_displacement(dw.getArray(readonly=True)) <= (
+                TANGENT_REFINEMENT_TOLERANCE * size
+            ):
+                break
+        r.destroy()
+        dw.destroy()
+        return ok
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
         """LDL^T of the assembled symmetric ``A`` (MUMPS); its count of negative pivots."""
@@ -153,6 +257,7 @@ class InertiaProbe:
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         self.ksp.setOperators(A)
         self.ksp.setUp()
+        self.factorisations += 1
         return int(self.ksp.getPC().getFactorMatrix().getMumpsInfog(12))
 
     def _add_border(self, A: PETSc.Mat, device: str = "volume", gas=None) -> float:
