@@ -14,6 +14,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from workbench.cavity import P_ATM, GasControl, PressureControl
+from workbench.relaxation import RelaxationTerm
 from workbench.stability import InertiaProbe, classify
 from workbench.stepping import PathFollower
 from workbench.verify_sphere import SphereCase, build_problem
@@ -84,40 +85,57 @@ def test_device_borders_count_what_the_path_slope_formulas_count(comm):
 
 
 @pytest.mark.mpi
-def test_the_newton_factorisation_is_the_probe_of_the_state_it_reached(comm):
+def test_the_newton_factorisation_is_the_probe_of_the_state_it_reached(comm, monkeypatch):
     # Under volume control the solver factorises the probe's matrix [[K, -b], [-b^T, 0]] by
     # LDL^T (MUMPS, no ScaLAPACK root: the inertia exact also on 2 ranks). With Jacobian
     # reuse (as the actuator's cycles run) its last fresh Jacobian is at an iterate x_j next
-    # to the converged state; it stands for the state's probe: the same count, and a tangent
-    # refined against the state's own matrix to within 2e-4 of the probe's (measured 6.1e-5,
-    # the refinement stops at a correction of 1e-3; A_j^-1 alone: 1.3e-2). It does not
-    # stand for a state far from x_j (the window: 10 % of the step from the last counted
-    # state), and pressure control (a non-symmetric Jacobian) is factorised by LU. Also
-    # under mpirun -n 2.
-    problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
-    problem.system.enable_jacobian_reuse(0.5, 5)
+    # to the converged state: the held factorisation is A(x_j)'s (its solve's residual with
+    # A(x_j) 1e-10, not with the state's A), and it stands for the state's probe: the same
+    # count, and a tangent refined against the state's own matrix to within 2e-4 of the
+    # probe's (measured 6.1e-5, the refinement stops at a correction of 1e-3; A_j^-1 alone:
+    # 1.3e-2). It does not stand for a state far from x_j (the window: 10 % of the step from
+    # the last recorded state), nor where its count is not the recorded state's; pressure
+    # control (a non-symmetric Jacobian) is factorised by LU, and a Jacobian with an acting
+    # relaxation term (symmetric, but not the probe's) is no probe. Also under mpirun -n 2.
+    problem, _ = build_problem(
+        comm, SphereCase(size=0.4, formulation="mixed"), extra_residual=RelaxationTerm()
+    )
+    system = problem.system
+    system.enable_jacobian_reuse(0.5, 5)
     probe = InertiaProbe(problem)
     assert probe.newton_count("volume") is None  # nothing counted yet
     at_rest = probe.negative_pivots()
+    probe.note_recorded(at_rest)
     x_rest = problem.get_state()
     PathFollower(problem, show_progress=False).follow([1.5 * V0])
-    system = problem.system
     pc = system.snes.getKSP().getPC()
     assert pc.getType() == "cholesky"
     x_j, count, serial = system.factorisation("volume")
+    x_end = problem.get_state()
+    assert problem.max_displacement_change(x_end, x_j) > 0.0  # x_j is not the state
+    factorisations = probe.factorisations
     assert count == at_rest
     assert probe.newton_count("volume") == at_rest
+    assert (probe.factorisations, probe.newton_counts) == (factorisations, 1)
     assert probe.newton_count("pressure") is None
     newton_slope = probe.tangent("volume")
-    rhs, w = probe.matrix.createVecs()
+    rhs, w, r = probe.matrix.createVecs() + (probe.matrix.createVecLeft(),)
     rhs.set(0.0)
     if system.owns_multiplier:
         rhs.setValue(system.n_global, 1.0)
     rhs.assemble()
     assert system.solve_with_factorisation(serial, rhs, w)
     unrefined = -w.getArray(readonly=True) / problem.symmetry_factor
-    x_end = problem.get_state()
-    assert problem.max_displacement_change(x_end, x_j) > 0.0  # x_j is not the state
+
+    def residual_with_matrix_at(x) -> float:
+        problem.set_state(x)
+        probe.negative_pivots()  # assembles A(x) into probe.matrix
+        probe.matrix.mult(w, r)
+        r.axpy(-1.0, rhs)
+        return r.norm() / rhs.norm()
+
+    assert residual_with_matrix_at(x_j) < 1e-9  # the held factorisation is A(x_j)'s
+    assert residual_with_matrix_at(x_end) > 1e-6
     assert probe.negative_pivots() == at_rest
     slope = probe.tangent("volume")
     size = problem.max_displacement(slope)
@@ -128,11 +146,29 @@ def test_the_newton_factorisation_is_the_probe_of_the_state_it_reached(comm):
     assert probe.newton_count("volume") is None
     problem.set_state(x_end)
     assert probe.newton_count("volume") == at_rest  # counted at this very state
-    problem.control = PressureControl(target=problem.cavity_pressure())
+    # A count that is not the recorded state's is counted anew.
+    with monkeypatch.context() as patch:
+        patch.setattr(system, "factorisation", lambda kind: (x_j, count + 1, serial))
+        problem.set_state(x_end + 1e-9)  # another state, the window holds
+        assert probe.newton_count("volume") is None
+    # An acting relaxation term: LDL^T, but not the probe's matrix; at sigma = 0 it is.
+    term = problem._extra_residual
+    term.start.x.array[:] = problem.state.x.array  # a pseudo-time step from this state
+    term.shift.value = 0.01
+    problem.control.target *= 1.001
     assert problem.solve().converged
+    assert pc.getType() == "cholesky" and system.factorisation("volume") is None
+    term.shift.value = 0.0
+    problem.control.target *= 1.001
+    assert problem.solve().converged
+    assert system.factorisation("volume") is not None
+    system._recover_factorisation(0)  # a new analysis: the factorisation is gone
+    assert system.factorisation("volume") is None
+    problem.control = PressureControl(target=1.01 * problem.cavity_pressure())
+    assert problem.solve().iterations > 0
     assert pc.getType() == "lu"
     assert system.factorisation("volume") is None
-    for vec in (rhs, w):
+    for vec in (rhs, w, r):
         vec.destroy()
     probe.destroy()
 

@@ -740,6 +740,8 @@ def trace(
                     if field_block is None:
                         field_block = assemble_unconstrained(problem, block)
                     n_neg = probe.negative_pivots(field_block, device, gas)
+                if device == "volume":
+                    probe.note_recorded(n_neg)
                 n_neg += shift.get(device, 0)
                 if mirror_probe is not None:
                     n_anti = mirror_probe.negative_pivots(field_block)

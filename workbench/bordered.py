@@ -19,8 +19,9 @@ the exact inertia of the matrix also in parallel: the factorisation a solve ends
 also a stability probe of the state next to it (:meth:`BorderedSystem.factorisation`).
 
 Jacobian reuse (:meth:`BorderedSystem.enable_jacobian_reuse`, off by default): one Newton
-iteration costs a Jacobian assembly plus a numerical LU, an iteration with the last factorisation
-(a chord iteration) only a residual and two triangular solves, about 15x less on the actuator. The
+iteration costs a Jacobian assembly plus a numerical factorisation (LU or LDL^T), an iteration
+with the last factorisation (a chord iteration) only a residual and two triangular solves, about
+15x less on the actuator. The
 Jacobian is rebuilt when the residual contracts by less than a factor ``ratio`` per iteration,
 so the iteration is Newton where it needs to be and a chord method where the old factorisation
 still contracts; the converged state satisfies the same residual tolerance either way.
@@ -52,7 +53,6 @@ DEFAULT_SNES_OPTIONS = {
     "ksp_type": "preonly",
     "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
-    "mat_mumps_icntl_13": 1,  # no ScaLAPACK root: an LDL^T's inertia is exact in parallel
     "mat_mumps_icntl_14": 200,
     "mat_mumps_icntl_24": 1,
 }
@@ -184,6 +184,11 @@ class BorderedSystem:
             self.options.get("pc_type") == "lu"
             and self.options.get("pc_factor_mat_solver_type") == "mumps"
         )
+        # The LDL^T without a ScaLAPACK root (ICNTL(13) = 1): its inertia exact in parallel;
+        # the LU keeps MUMPS' default (unless the options set it).
+        self._root_option = (
+            None if "mat_mumps_icntl_13" in self.options else (f"{self.prefix}mat_mumps_icntl_13")
+        )
         self.timings = SolverTimings()
         self.reuse_ratio = 0.0  # 0: a fresh Jacobian every iteration (plain Newton)
         self._symmetric = False  # the current solve's Jacobian is factorised by LDL^T
@@ -200,9 +205,10 @@ class BorderedSystem:
         # (a name, e.g. "volume", if it is one a stability probe factorises too, else None).
         self.jacobian_is_symmetric: Callable[[], bool] = lambda: False
         self.jacobian_kind: Callable[[], str | None] = lambda: None
-        # (kind, iterate, serial) of the LDL^T the KSP holds: the matrix kind, this rank's
-        # array of the iterate it was assembled at, and the count of fresh Jacobians then.
-        self._factor: tuple[str, np.ndarray, int] | None = None
+        # (kind, iterate, serial, matrix state) of the LDL^T the KSP holds: the matrix kind,
+        # this rank's array of the iterate it was assembled at, the count of fresh Jacobians
+        # then, and A's object state after that assembly.
+        self._factor: tuple[str, np.ndarray, int, int] | None = None
 
     def enable_jacobian_reuse(self, ratio: float, max_jacobians: int) -> None:
         """Keep the last factorisation while it contracts the residual (see module docstring).
@@ -313,12 +319,14 @@ class BorderedSystem:
         P.zeroEntries()
         self.evaluate_jacobian(P)
         P.assemble()
+        P.setOption(PETSc.Mat.Option.SYMMETRIC, self._symmetric)
         self._fresh.append(True)
         self.timings.jacobians += 1
         kind = self.jacobian_kind() if self._symmetric else None
         self._factor = None
-        if kind is not None:
-            self._factor = (kind, x.getArray(readonly=True).copy(), self.timings.jacobians)
+        if kind is not None:  # (the matrix's state: any later change of A voids the record)
+            x_j = x.getArray(readonly=True).copy()
+            self._factor = (kind, x_j, self.timings.jacobians, P.stateGet())
         self.timings.jacobian += time.perf_counter() - t0
 
     def _convergence_test(self, snes, its, norms):
@@ -350,11 +358,16 @@ class BorderedSystem:
         self._symmetric = self._ldlt_allowed and self.jacobian_is_symmetric()
         want = PETSc.PC.Type.CHOLESKY if self._symmetric else PETSc.PC.Type.LU
         pc = self.snes.getKSP().getPC()
-        self.A.setOption(PETSc.Mat.Option.SYMMETRIC, self._symmetric)
         if self._ldlt_allowed and pc.getType() != want:
+            if self._root_option is not None:  # read when the new factor is created
+                PETSc.Options()[self._root_option] = 1 if self._symmetric else 0
             pc.setType(want)
             pc.setFactorSolverType("mumps")
             self._factor = None
+
+    def _holds_factor(self) -> bool:
+        """Whether the recorded LDL^T is still of A as it is (A unchanged since)."""
+        return self._factor is not None and self._factor[3] == self.A.stateGet()
 
     def factorisation(self, kind: str) -> tuple[np.ndarray, int, int] | None:
         """The LDL^T of a ``kind`` Jacobian the solver holds, as a stability probe (collective).
@@ -364,7 +377,7 @@ class BorderedSystem:
         the last fresh Jacobian was not of that kind or its factorisation failed or had null
         pivots (INFOG(28), ICNTL(24)).
         """
-        if self._factor is None or self._factor[0] != kind:
+        if not self._holds_factor() or self._factor[0] != kind:
             return None
         pc = self.snes.getKSP().getPC()
         ok = int(pc.getFailedReason()) == int(PETSc.PC.FailedReason.NOERROR)
@@ -379,7 +392,7 @@ class BorderedSystem:
 
     def solve_with_factorisation(self, serial: int, rhs: PETSc.Vec, w: PETSc.Vec) -> bool:
         """Solve A w = rhs with the held factorisation if it is still the one of ``serial``."""
-        if self._factor is None or self._factor[2] != serial:
+        if not self._holds_factor() or self._factor[2] != serial:
             return False
         ksp = self.snes.getKSP()
         ksp.solve(rhs, w)

@@ -242,6 +242,8 @@ class DeviceCycleRunner:
         """Go on with another discretisation from its state ``x``, under the same device."""
         control = replace(self.problem.control)
         self.problem, self.term, self.probe = model.problem, model.term, model.probe
+        if self.probe is not None:
+            self.probe.forget()  # its last recorded state is not where the path resumes
         self.observe, self._shift, self.on_full = model.observe, model.shift, on_full
         self.problem.control = control
         self.problem.set_state(x)

@@ -73,48 +73,64 @@ class InertiaProbe:
         # holds (or, with a serial, the Newton solver's): the scale turns A^-1 (its
         # right-hand side) into dx/dc (see tangent).
         self._factored = None
-        # (count, this rank's state array, state key) of the last volume-device count.
-        self._last_volume = None
+        self._here = None  # (count, state key) of the last volume-device count
+        self._recorded = None  # (count, this rank's state array) of the last recorded state
         self._tangent_block = (None, None)  # (K of a state without conditions, its key)
         self.factorisations = 0  # LDL^T factorisations of this probe
         self.newton_counts = 0  # counts taken from the Newton solver's factorisation
 
     def newton_count(self, device: str, field_block: PETSc.Mat | None = None) -> int | None:
-        """The volume device's count from the Newton solver's factorisation (collective).
+        """The volume device's count at a state to record, from the Newton solver's LDL^T.
 
-        None where it does not stand for the current state: count with :meth:`negative_pivots`.
-        ``field_block`` (as for :meth:`negative_pivots`, if the caller has it) saves an
-        assembly when the :meth:`tangent` is refined.
+        Collective. None where it does not stand for the current state: count with
+        :meth:`negative_pivots`. ``field_block`` (as for :meth:`negative_pivots`, if the caller
+        has it) saves an assembly when the :meth:`tangent` is refined.
 
         The solver factorises the same matrix by LDL^T at an iterate x_j of the solve that
         reached this state x (``BorderedSystem.factorisation``); its inertia is that of x unless
         an eigenvalue crosses zero between x_j and x. It is taken if x_j lies within
-        :data:`NEWTON_PROBE_WINDOW` of the step from the last counted state to x (max norm of
-        the displacement) and the count is the last one: a change of the count is always
-        counted at x itself, and a crossing inside the window is found at the next state.
+        :data:`NEWTON_PROBE_WINDOW` of the step from the last recorded state
+        (:meth:`note_recorded`) to x (max norm of the displacement) and the count is that
+        state's: a change of the count is always counted at x itself, and a crossing inside
+        the window is found at the next state.
         """
-        last = self._last_volume
-        if device != "volume" or last is None:
+        self._tangent_block = (None, None)
+        if device != "volume":
             return None
         pb = self.problem
-        x = pb.get_state()
         key = pb.state_key()
-        factored_here = self._factored is not None and self._factored[:2] == ("volume", key)
-        if pb.comm.allreduce(int(key == last[2] and factored_here), op=MPI.MIN):
-            return last[0]  # counted at this very state (e.g. the landing of a snap)
+        here = (
+            self._here is not None
+            and self._here[1] == key
+            and self._factored is not None
+            and self._factored[:2] == ("volume", key)
+        )
+        if pb.comm.allreduce(int(here), op=MPI.MIN):
+            self._tangent_block = (field_block, key)
+            return self._here[0]  # counted at this very state (e.g. the landing of a snap)
+        recorded = self._recorded
         held = pb.system.factorisation("volume")
-        if held is None:
+        if recorded is None or held is None:
             return None
+        x = pb.get_state()
         x_j, count, serial = held
         window = pb.max_displacement_change(x, x_j)
-        step = pb.max_displacement_change(x, last[1])
-        if count != last[0] or window > NEWTON_PROBE_WINDOW * step:
+        step = pb.max_displacement_change(x, recorded[1])
+        if count != recorded[0] or window > NEWTON_PROBE_WINDOW * step:
             return None
         self._factored = ("volume", key, -1.0 / pb.symmetry_factor, serial)
-        self._last_volume = (count, x, key)
+        self._here = (count, key)
         self._tangent_block = (field_block, key)
         self.newton_counts += 1
         return count
+
+    def note_recorded(self, count: int) -> None:
+        """Keep the state just recorded and its volume count: :meth:`newton_count`'s reference."""
+        self._recorded = (count, self.problem.get_state())
+
+    def forget(self) -> None:
+        """Drop the recorded state (the model's path resumes elsewhere, e.g. a hand-over)."""
+        self._recorded = None
 
     def negative_pivots(
         self, field_block: PETSc.Mat | None = None, device: str = "volume", gas=None
@@ -130,6 +146,7 @@ class InertiaProbe:
                 factor). Subtract the count at rest to get the unstable modes of the device.
             gas: ``(dead_volume, p_atm)`` for ``device = "gas"``.
         """
+        self._tangent_block = (None, None)
         A = self.matrix
         if field_block is None and device == "volume":
             pb = self.problem
@@ -146,14 +163,16 @@ class InertiaProbe:
             self._factored = (device, self.problem.state_key(), scale, None)
         count = self._factor_and_count(A)
         if device == "volume":
-            self._last_volume = (count, self.problem.get_state(), self.problem.state_key())
+            self._here = (count, self.problem.state_key())
         return count
 
     def tangent(self, device: str) -> np.ndarray | None:
         """The equilibrium path's tangent dx/dc at the current state (collective).
 
         From the factorisation of the last :meth:`negative_pivots` (one pair of triangular
-        solves), if that was of this state under this device, else None. With the volume
+        solves), if that was of this state under this device, or from the Newton solver's that
+        :meth:`newton_count` took for this state (refined, :meth:`_refined_solve`); else None.
+        With the volume
         device's matrix [[K, -b], [-b^T, 0]] (its volume row is -(V - V_t)/k = 0, V = k
         V_model the device's volume) the derivative of the equilibrium (u, p) with respect to
         the target V_t is dx/dV_t = -A^-1 e_N / k; with the pressure
@@ -226,30 +245,43 @@ class InertiaProbe:
 
         A_j is A at an iterate next to the state: iterative refinement w <- w + A_j^-1 (rhs -
         A w) until the correction is below :data:`TANGENT_REFINEMENT_TOLERANCE` of w (max norm
-        of the displacement), at most :data:`TANGENT_REFINEMENTS` times. Without it the
-        tangent is A_j's, and the predictor's miss doubles (measured on the reference dome).
+        of the displacement, and the multiplier's entry), at most :data:`TANGENT_REFINEMENTS`
+        times. Without it the tangent is A_j's, and the predictor's miss doubles (measured on
+        the reference dome). Where it does not converge (next to a critical point A_j^-1 A
+        may not contract) or the solver's factorisation is gone, A itself is factorised (the
+        probe's own LDL^T, as :meth:`negative_pivots` would).
         """
         system, pb = self.problem.system, self.problem
-        if not system.solve_with_factorisation(serial, rhs, w):
-            return False
         A = self._assemble_volume_matrix()
-        r, dw = rhs.duplicate(), w.duplicate()
-        ok = True
-        for _ in range(TANGENT_REFINEMENTS):
-            A.mult(w, r)
-            r.aypx(-1.0, rhs)  # r = rhs - A w
-            ok = system.solve_with_factorisation(serial, r, dw)
-            if not ok:
-                break
-            w.axpy(1.0, dw)
-            size = pb.max_displacement(w.getArray(readonly=True))
-            if pb.max_displacement(dw.getArray(readonly=True)) <= (
-                TANGENT_REFINEMENT_TOLERANCE * size
-            ):
-                break
-        r.destroy()
-        dw.destroy()
-        return ok
+        converged = system.solve_with_factorisation(serial, rhs, w)
+        if converged:
+            r, dw = rhs.duplicate(), w.duplicate()
+            for _ in range(TANGENT_REFINEMENTS):
+                A.mult(w, r)
+                r.aypx(-1.0, rhs)  # r = rhs - A w
+                if not system.solve_with_factorisation(serial, r, dw):
+                    converged = False
+                    break
+                w.axpy(1.0, dw)
+                w_arr, dw_arr = w.getArray(readonly=True), dw.getArray(readonly=True)
+                small = pb.max_displacement(dw_arr) <= (
+                    TANGENT_REFINEMENT_TOLERANCE * pb.max_displacement(w_arr)
+                ) and abs(system.multiplier_from_array(dw_arr)) <= (
+                    TANGENT_REFINEMENT_TOLERANCE * abs(system.multiplier_from_array(w_arr))
+                )
+                if small:
+                    break
+            else:
+                converged = False
+            r.destroy()
+            dw.destroy()
+        if converged:
+            return True
+        self._factor_and_count(A)
+        self._factored = (*self._factored[:3], None)
+        self.ksp.solve(rhs, w)
+        factor = self.ksp.getPC().getFactorMatrix()
+        return self.ksp.getConvergedReason() > 0 and factor.getMumpsInfog(28) == 0
 
     def _factor_and_count(self, A: PETSc.Mat) -> int:
         """LDL^T of the assembled symmetric ``A`` (MUMPS); its count of negative pivots."""
