@@ -63,7 +63,8 @@ def critical_mode(problem, matrix: PETSc.Mat, unstable: int = 0) -> CriticalMode
 
     Args:
         problem: The :class:`workbench.problem.CavityProblem` (its layout and dof sets).
-        matrix: Assembled A at the state (e.g. the inertia probe's matrix after counting).
+        matrix: Assembled A at the state (e.g. the inertia probe's matrix after its own
+            count, :meth:`InertiaProbe.negative_pivots`, not after ``newton_count``).
         unstable: Number of negative eigenvalues the state is known to have (its inertia
             count): if positive, ``unstable + 2`` pairs nearest zero are computed and the most
             negative one returned (the direction a perturbation grows fastest), not the one

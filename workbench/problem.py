@@ -460,7 +460,11 @@ class CavityProblem:
         )
 
     def _jacobian_kind(self) -> str | None:
-        """The kind "volume" where the Jacobian is the volume probe's matrix (no extra term)."""
+        """The kind "volume" where the Jacobian is the volume probe's matrix.
+
+        That is volume control with no extra term acting (a relaxation term at sigma = 0 is
+        inactive); consulted for symmetric Jacobians only (:meth:`_jacobian_is_symmetric`).
+        """
         extra = self._extra_residual
         acting = extra is not None and getattr(extra, "active", True)
         return "volume" if isinstance(self.control, VolumeControl) and not acting else None
