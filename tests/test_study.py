@@ -164,11 +164,12 @@ def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "measured_s"),
     [
-        # Session 17, this 2-core machine, 1 rank, the volume cycle, mirror probe off (the
-        # model's coefficient comes from the first; the others are its predictions).
-        (["mesh.size=0.5"], 264.7),
-        (["mesh.size=0.35"], 617.9),  # cells^1.2 predicts 2.36x of 0.5, measured 2.33x
-        (["mesh.size=0.5", "model.formulation='shell'"], 97.2),
+        # Session 18, this 2-core machine, 1 rank beside another run (as a sweep's two
+        # groups), the volume cycle, mirror probe off (the model's coefficient comes from the
+        # first; the others are its predictions).
+        (["mesh.size=0.5"], 288.3),
+        (["mesh.size=0.35"], 599.1),
+        (["mesh.size=0.5", "model.formulation='shell'"], 81.9),
     ],
 )
 def test_the_cost_model_predicts_measured_cycle_times(overrides, measured_s):

@@ -349,14 +349,15 @@ def validate_scene(scene: dict) -> None:
 # Cost model of one actuator point on one rank: wall time ~ C cells^1.2 x the model's factor,
 # cells of the half model ~ 9.5 (D / size)^2 (measured: D = 10, size 0.5 -> 3797 cells; 0.35 ->
 # 7191; 0.3 -> 9486). C is calibrated on the finished points of a sweep (see workbench.sweep);
-# this default is the reference scene's volume cycle with the solid at size 0.5, one rank, the
-# mirror probe off (session 17: 265 s; at size 0.35 618 s, 2.33x, where cells^1.2 says 2.36x).
-# The shell's cycle takes 0.37 of the solid's at size 0.5 (97 s) and 0.44 at 0.35 (session 14);
-# the mirror probe (a second LDL^T per state) adds 17-20 % (the probe's share of those runs).
+# this default is the reference scene's volume cycle with the solid at size 0.5, one rank beside
+# another (as two groups of a sweep run), the mirror probe off: session 18, 288 s (at size 0.35
+# 599 s). The shell's cycle takes 0.28 of the solid's at size 0.5 (82 s; session 17, before the
+# Newton factorisation served as the probe: 0.37); the mirror probe (its own LDL^T per state)
+# adds ~20 % (session 17's share; session 18 on 2 ranks: 70 of 362 s).
 COST_PER_CELL_POWER = 1.2
-DEFAULT_COST_COEFFICIENT = 265.0 / 3797.0**COST_PER_CELL_POWER
-SHELL_COST_FACTOR = 0.4
-MIRROR_PROBE_COST_FACTOR = 1.18
+DEFAULT_COST_COEFFICIENT = 288.0 / 3797.0**COST_PER_CELL_POWER
+SHELL_COST_FACTOR = 0.3
+MIRROR_PROBE_COST_FACTOR = 1.2
 
 
 def cost_model(scene: dict) -> float:
