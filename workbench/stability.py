@@ -157,9 +157,7 @@ class InertiaProbe:
                 if self._block is None:
                     self._block = self.problem.system.A.duplicate()
                 field_block = assemble_unconstrained(self.problem, self._block)
-            field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-            self.problem.system.apply_bcs(A)
-            scale = self._add_border(A, device, gas)
+            scale = self._from_block(field_block, device, gas)
             self._factored = (device, self.problem.state_key(), scale, None)
         count = self._factor_and_count(A)
         if device == "volume":
@@ -203,12 +201,7 @@ class InertiaProbe:
             arr[system.n_owned] = 1.0
         serial = self._factored[3]
         if serial is None:
-            self.ksp.solve(rhs, w)
-            factor = self.ksp.getPC().getFactorMatrix()
-            # A failed factorisation (its solve gives Inf/NaN) or one with null pivots (MUMPS
-            # ICNTL(24): the matrix singular to working precision, at a critical point) has
-            # no usable tangent.
-            solved = self.ksp.getConvergedReason() > 0 and factor.getMumpsInfog(28) == 0
+            solved = self._own_solve(rhs, w)
         else:  # the Newton solver's factorisation (checked when it was taken)
             solved = self._refined_solve(serial, rhs, w)
         slope = w.getArray(readonly=True).copy()
@@ -228,9 +221,7 @@ class InertiaProbe:
         pb, A = self.problem, self.matrix
         block, key = self._tangent_block
         if block is not None and pb.comm.allreduce(int(key == pb.state_key()), op=MPI.MIN):
-            block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-            pb.system.apply_bcs(A)
-            self._add_border(A, "volume")
+            self._from_block(block, "volume")
         else:
             control = pb.control
             pb.control = VolumeControl(target=pb.cavity_volume())
@@ -239,6 +230,17 @@ class InertiaProbe:
             pb.control = control
         A.assemble()
         return A
+
+    def _from_block(self, field_block: PETSc.Mat, device: str, gas=None) -> float | None:
+        """The device's bordered matrix in :attr:`matrix` from K without conditions.
+
+        Copies ``field_block``, applies the Dirichlet rows and adds the border; returns the
+        tangent's scale (:meth:`_add_border`).
+        """
+        A = self.matrix
+        field_block.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.problem.system.apply_bcs(A)
+        return self._add_border(A, device, gas)
 
     def _refined_solve(self, serial: int, rhs: PETSc.Vec, w: PETSc.Vec) -> bool:
         """Solve A w = rhs, A this state's matrix, with the Newton solver's LDL^T of A_j.
@@ -279,6 +281,15 @@ class InertiaProbe:
             return True
         self._factor_and_count(A)
         self._factored = (*self._factored[:3], None)
+        return self._own_solve(rhs, w)
+
+    def _own_solve(self, rhs: PETSc.Vec, w: PETSc.Vec) -> bool:
+        """Solve with the probe's own factorisation; False if it is unusable.
+
+        A failed factorisation (its solve gives Inf/NaN) or one with null pivots (MUMPS
+        ICNTL(24): the matrix singular to working precision, at a critical point) has no
+        usable solution.
+        """
         self.ksp.solve(rhs, w)
         factor = self.ksp.getPC().getFactorMatrix()
         return self.ksp.getConvergedReason() > 0 and factor.getMumpsInfog(28) == 0
