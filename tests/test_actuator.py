@@ -237,6 +237,40 @@ def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
     assert q["W_in_mJ"] == pytest.approx(q["W_in_trapezoid_mJ"], rel=2e-3)
 
 
+def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(device_run, tmp_path):
+    # snap.fold_overshoot (default 0.1): a limit point's snap is relaxed 0.1 x the leg's largest
+    # step past the fold, where the flow leaves the fold's neighbourhood sooner, and its landing
+    # is followed back along its branch to 2 min_step past the fold, where the snap without
+    # the overshoot (fold_overshoot = 0) is relaxed and lands. Measured on this dome: the same
+    # jumps, their landing pressures to 2e-9 relative, W_in and W_out to 1e-12; tolerance 1e-6
+    # relative (the landings' Newton tolerance). (The reference dome at mesh 0.5: the same
+    # QoIs to 5 digits with 326 LUs against 357, README "Speed: the actuator scene".)
+    _, summary, _ = device_run
+    scene = load_scene("studies/scenes/eccentric_dome.toml", [*DEVICE, "snap.fold_overshoot=0"])
+    assert run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False) == 0
+    at_fold = json.loads((tmp_path / "summary.json").read_text())
+    past, near = summary["devices"]["volume"], at_fold["devices"]["volume"]
+    assert len(past["jumps"]) == len(near["jumps"]) >= 2
+    for a, b in zip(past["jumps"], near["jumps"], strict=True):
+        assert a["phase"] == b["phase"]
+        for key in ("control", "from_volume", "from_pressure", "to_volume", "to_pressure"):
+            assert a[key] == pytest.approx(b[key], rel=1e-6), key
+    for key in ("W_in_mJ", "W_out_mJ"):
+        assert past[key] == pytest.approx(near[key], rel=1e-6), key
+    # The relaxations ran past the recorded control: 0.1 - 2e-3 of the leg's largest step
+    # (its range / cycle.steps = 29 / 24 mm^3) in the leg's direction; without the overshoot
+    # at it.
+    largest = 29.0 / 24
+    folds = [e for e in summary["snap_events"] if e["type"] == "limit point"]
+    assert len(folds) >= 2
+    for event in folds:
+        sign = 1.0 if event["phase"] == "loading" else -1.0
+        assert event["relaxed_at"] - event["control"] == pytest.approx(
+            sign * (0.1 - 2e-3) * largest, rel=1e-6
+        )
+    assert all(e["relaxed_at"] == e["control"] for e in at_fold["snap_events"])
+
+
 def _inflate(variant: str, mirror: bool, volumes) -> dict:
     """The eccentric thick dome of SMALL (s = 2) inflated under volume control to ``volumes``."""
     from workbench.actuator import ActuatorModel

@@ -41,6 +41,7 @@ def test_reference_scene_resolves():
         ("snap.initial_shift=1000.0", "snap.initial_shift"),
         ("snap.metric='l2'", "snap.metric"),
         ("snap.fold_kick=0.0", "snap.fold_kick = 0.0 is outside the valid range"),
+        ("snap.fold_overshoot=0.6", "snap.fold_overshoot = 0.6 is outside the valid range"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
     ],
@@ -55,8 +56,12 @@ def test_optional_settings_have_their_defaults_and_can_be_set():
     # stay as they are): their defaults, and --set reaches them.
     s = ActuatorSettings.from_scene(load_scene(SCENE))
     assert s.cycle.relaxation.fold_kick == 0.1
-    s = ActuatorSettings.from_scene(load_scene(SCENE, ["snap.fold_kick=0.05"]))
+    assert s.cycle.relaxation.fold_overshoot == 0.1
+    s = ActuatorSettings.from_scene(
+        load_scene(SCENE, ["snap.fold_kick=0.05", "snap.fold_overshoot=0.0"])
+    )
     assert s.cycle.relaxation.fold_kick == 0.05
+    assert s.cycle.relaxation.fold_overshoot == 0.0
 
 
 def test_device_method_and_branching_need_the_inertia_count():

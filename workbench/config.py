@@ -46,6 +46,7 @@ OPTIONAL_SETTINGS = {
     "geometry.clamp": str,
     "geometry.tip_cut": str,
     "snap.fold_kick": float,
+    "snap.fold_overshoot": float,
 }
 """Settings with a default that scene files need not list (``--set``, a study's ``[study.set]``,
 axes, derived and refined settings may add them), with the type of their values: a key added to

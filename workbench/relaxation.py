@@ -70,6 +70,10 @@ class RelaxationSettings:
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm); also
             the first escape kick from a saddle (doubled at each further escape).
         fold_kick: At a limit point, the kick along the branch's last secant (mm, max norm).
+        fold_overshoot: At a limit point, the relaxation runs this fraction of the leg's
+            largest step past the fold (at least 2 ``min_step``), where the flow leaves the
+            fold's neighbourhood faster, and the landing is then followed back along its
+            branch to 2 ``min_step`` past the fold (0: relaxed there directly).
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
@@ -86,6 +90,7 @@ class RelaxationSettings:
     landing_move: float = 0.05
     perturbation: float = 0.02
     fold_kick: float = 0.1
+    fold_overshoot: float = 0.1
     momentum: float = 0.8
     step_rtol: float = 1e-6
     metric: str = "stiffness"
@@ -116,6 +121,9 @@ class RelaxationSettings:
             ),
             fold_kick=check_range(
                 f"{name}.fold_kick", d.get("fold_kick", 0.1), 0, 10, low_open=True
+            ),
+            fold_overshoot=check_range(
+                f"{name}.fold_overshoot", d.get("fold_overshoot", 0.1), 0.0, 0.5
             ),
             momentum=check_range(
                 f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
