@@ -45,6 +45,8 @@ FIDELITIES = [
     # ("P2-P1 h0.35 L2", ["mesh.size=0.35", "mesh.layers=2"]) was tried as the reference: its
     # snap-through is 26.68 mbar (-0.14 %), but Newton fails at V - V0 = 217.4 mm^3 on the
     # everted branch (dV/dp still > 0: a solver failure, not a fold), so the cycle stops.
+    ("P2-P1 h0.45 L1", ["mesh.size=0.45"]),
+    ("P2-P1 h0.4 L1", ["mesh.size=0.4"]),
     ("P2-P1 h0.35 L1", ["mesh.size=0.35"]),
     # the clamp along the base circle's normals (the shell's and the paper's S4R clamp)
     ("P2-P1 h0.5 L1 normal clamp", ["mesh.size=0.5", "geometry.clamp=normal"]),

@@ -466,7 +466,7 @@ class DeviceCycleRunner:
                 # path.fold_predicted False: Newton failed where the branch does not bend
                 # back (the follower's message says so); relaxed like a snap (it may land on
                 # the same branch), and flagged in the event.
-            c_relax = None  # a limit point's snap relaxed past c_snap (snap.fold_overshoot)
+            c_relax = None  # a limit point's escape started past c_snap (snap.fold_overshoot)
             if kind == "limit point":  # just past the fold, kicked along the last secant
                 x_fold, c_fold, x_prev = fold
                 c_snap = c_fold + direction * 2.0 * min_step
@@ -508,6 +508,7 @@ class DeviceCycleRunner:
                 kick=kick,
                 abort=runaway,
                 escape=lambda amplitude: self.unstable_mode(device, amplitude),
+                release=None if c_relax is None else lambda c=c_snap: setattr(control, "target", c),
             )
             event = {
                 "device": device,
@@ -517,7 +518,7 @@ class DeviceCycleRunner:
                 # False: the stop was not at a predicted limit point (see PathResult)
                 "fold_predicted": path.fold_predicted if kind == "limit point" else None,
                 "control": c_snap,
-                # where the relaxation ran (past c_snap: snap.fold_overshoot)
+                # where the flow started (past c_snap: snap.fold_overshoot)
                 "relaxed_at": c_snap if c_relax is None else c_relax,
                 "volume": origin[0],
                 "pressure": origin[1],
@@ -536,9 +537,6 @@ class DeviceCycleRunner:
                 )
                 info(self.comm, cycle["message"])
                 return False
-            if c_relax is not None:
-                c_snap = self._walk_back(device, c_snap, min_step, max_step)
-                event["control"] = c_snap
             index = self._record_here(device, wall=time.perf_counter() - t0)
             positions.append(index)
             v_to, p_to = pb.cavity_volume(), pb.cavity_pressure()
@@ -605,33 +603,6 @@ class DeviceCycleRunner:
                     return self._leg(
                         device, end, phase, cycle, stop_volume, max_step, snaps, crossed
                     )
-
-    def _walk_back(self, device: str, c_snap: float, min_step: float, max_step: float) -> float:
-        """From a landing past ``c_snap`` back along its branch to ``c_snap`` (collective).
-
-        Returns the control the landing is recorded at: ``c_snap`` if the branch reaches it
-        and is stable there, else the control the snap was relaxed at (the landing kept).
-        """
-        pb = self.problem
-        control = pb.control
-        x_landed, c_landed = pb.get_state(), float(control.target)
-        walker = PathFollower(
-            pb,
-            StepSettings(
-                max_step=max_step, min_step=min_step, bridge_gas=False, **self._fold_settings
-            ),
-            show_progress=False,
-        )
-        if walker.follow([c_snap]).status == "complete" and self._stable_now(device):
-            return c_snap
-        info(
-            self.comm,
-            f"  {device}: the landing at {c_landed:.6g} {UNITS[device]} does not lead back to "
-            f"{c_snap:.6g} on a stable branch: the snap is recorded at {c_landed:.6g}",
-        )
-        control.target = c_landed
-        pb.set_state(x_landed)
-        return c_landed
 
     def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
         """The kick at a limit point: the shell moves on along the branch's tangent there.

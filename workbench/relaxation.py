@@ -70,10 +70,10 @@ class RelaxationSettings:
         perturbation: At a bifurcation, the kick along the critical mode (mm, max norm); also
             the first escape kick from a saddle (doubled at each further escape).
         fold_kick: At a limit point, the kick along the branch's last secant (mm, max norm).
-        fold_overshoot: At a limit point, the relaxation runs this fraction of the leg's
-            largest step past the fold (at least 2 ``min_step``), where the flow leaves the
-            fold's neighbourhood faster, and the landing is then followed back along its
-            branch to 2 ``min_step`` past the fold (0: relaxed there directly).
+        fold_overshoot: At a limit point, the flow starts at this fraction of the leg's
+            largest step past the fold (at least 2 ``min_step``), where it leaves the fold's
+            neighbourhood sooner, and goes on at the snap's own setting (2 ``min_step`` past
+            the fold) once it has left (``relax``'s ``release``); 0: all of it there.
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
@@ -308,6 +308,7 @@ def relax(
     kick: np.ndarray | None = None,
     abort: Callable[[], str | None] | None = None,
     escape: Callable[[float], np.ndarray | None] | None = None,
+    release: Callable[[], None] | None = None,
 ) -> RelaxResult:
     """Carry the problem from its current (non-equilibrium or unstable) state to a stable one.
 
@@ -327,6 +328,11 @@ def relax(
             a kick along a direction that does not grow, or the flow's steps turning into
             Newton's method next to it), the state is kicked along that mode, on the side of
             lower Pi, with twice the amplitude each time (at most :data:`MAX_ESCAPES` times).
+        release: Collective: sets the device back to the snap's own setting, where the flow
+            was started past it (a limit point's escape, ``fold_overshoot``). Called once, as
+            soon as the flow has moved the shell by more than ``max_move`` from its start, or
+            before a landing is tried, or at the end: the landing is then the one at the
+            snap's setting, only the slow escape from the fold ran past it.
     """
     comm = problem.comm
     system = problem.system
@@ -440,6 +446,13 @@ def relax(
         rejected_in_row = 0
         velocity = problem.state.x.array[:n_local] - local_k
         recent.append(problem.get_state())
+        left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
+        if release is not None and left:
+            # Out of the fold's neighbourhood: the rest of the flow (which basin it reaches)
+            # at the snap's own setting. Pi changes with the setting: descent restarts.
+            info(comm, "    escaped: the device back at the snap's setting")
+            release()
+            release, pi_k = None, math.inf
         stop = abort() if abort is not None else None
         if stop:
             message = stop
@@ -455,11 +468,13 @@ def relax(
         )
         since_try += 1
         # Try to land once the flow slows down after it has left the start (or late).
-        left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
         slow = move < settings.landing_move * settings.max_move
         resting = move < 1e-3 * settings.landing_move * settings.max_move
         if slow and since_try >= 2 and (left or resting or steps >= 30):
             since_try = 0
+            if release is not None:  # land at the snap's own setting
+                release()
+                release, pi_k = None, math.inf
             x_flow = problem.get_state()
             term.shift.value = 0.0
             step_tolerances(False)
@@ -489,6 +504,8 @@ def relax(
                         sigma, floor, velocity, pi_k = escape_floor, 0.0, None, math.inf
                         continue
             problem.set_state(x_flow)
+    if release is not None:
+        release()
     term.shift.value = 0.0
     step_tolerances(False)
     problem.invalidate()
