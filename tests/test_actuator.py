@@ -238,13 +238,14 @@ def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
 
 
 def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(device_run, tmp_path):
-    # snap.fold_overshoot (default 0.1): a limit point's snap is relaxed 0.1 x the leg's largest
-    # step past the fold, where the flow leaves the fold's neighbourhood sooner, and its landing
-    # is followed back along its branch to 2 min_step past the fold, where the snap without
-    # the overshoot (fold_overshoot = 0) is relaxed and lands. Measured on this dome: the same
-    # jumps, their landing pressures to 2e-9 relative, W_in and W_out to 1e-12; tolerance 1e-6
-    # relative (the landings' Newton tolerance). (The reference dome at mesh 0.5: the same
-    # QoIs to 5 digits with 326 LUs against 357, README "Speed: the actuator scene".)
+    # snap.fold_overshoot (default 0.1): a limit point's flow starts 0.1 x the leg's largest
+    # step past the fold, where it leaves the fold's neighbourhood sooner, and goes on at the
+    # snap's own setting (2 min_step past the fold) once it has moved by max_move: the landing
+    # is the one at the snap's setting (fold_overshoot = 0: the whole flow there). Measured on
+    # this dome: the same jumps, their landing pressures to 2.2e-9 relative, W_in and W_out to
+    # 1e-12 (its weak loading snap takes 29 LUs against 20); tolerance 1e-6 relative (the
+    # landings' Newton tolerance). (The reference dome: the same QoIs to 5 digits with fewer
+    # LUs, README "Speed: the actuator scene".)
     _, summary, _ = device_run
     scene = load_scene("studies/scenes/eccentric_dome.toml", [*DEVICE, "snap.fold_overshoot=0"])
     assert run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False) == 0
