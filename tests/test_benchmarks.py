@@ -83,3 +83,21 @@ def test_a_shell_on_the_same_mesh_factorises_in_a_fraction_of_the_solid_flops():
     assert 0.08 < shell5["gflop_vs_solid"] < 0.15  # 5 unknowns per P2 node
     assert 0.14 < shell6["gflop_vs_solid"] < 0.25  # 6 unknowns per P2 node
     assert shell5["factor_entries"] < 0.3 * solid["factor_entries"]
+
+
+def test_the_scene_runs_at_the_stored_ladders_default_fidelity():
+    # The reference scene's fidelity (and make demo's) is the rung the stored ladder
+    # (benchmarks/results/actuator.json) picks by the 2 % rule: the scene resolved with the
+    # rung's overrides is the scene itself (since session 19 mesh 0.4; 0.35 before).
+    from pathlib import Path
+
+    from benchmarks.actuator import COMMON, SCENE
+    from workbench.commands.run import load_scene
+
+    stored = json.loads(
+        (Path(__file__).resolve().parents[1] / "benchmarks/results/actuator.json").read_text()
+    )
+    rows = {r["label"]: r for r in stored["rows"]}
+    default = rows[stored["default_fidelity"]]
+    assert default["max_rel_difference"] <= stored["tolerance"]
+    assert resolved_scene(default["overrides"]) == load_scene(SCENE, COMMON)
