@@ -193,9 +193,10 @@ def device_run(tmp_path_factory):
 def test_volume_control_cycle_returns_to_rest_through_stable_states(device_run):
     # Measured (1 rank, 7.9k dofs, 41 s): the axisymmetric branch folds at V - V0 = 11.32 mm^3
     # (p = 129.6 mbar); the snap there lands on a slightly tilted branch (119.9 mbar), which
-    # the cycle follows to 29 mm^3 and back; unloading rejoins the axisymmetric branch without
-    # a snap, so H ~ 0 (an earlier variant, which kicked along the critical mode of a state
-    # past the fold, landed on a more tilted branch and gave H = 3.7 %: see the README).
+    # the cycle follows to 29 mm^3 and back; unloading snaps back onto the axisymmetric branch
+    # at 11.28 mm^3 with almost nothing released, so H ~ 1e-4 (an earlier variant, which
+    # kicked along the critical mode of a state past the fold, landed on a more tilted branch
+    # and gave H = 3.7 %: see the README).
     code, summary, ds = device_run
     assert code == 0 and summary["status"] == "complete"
     q = summary["devices"]["volume"]
@@ -259,9 +260,9 @@ def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(devi
     for key in ("W_in_mJ", "W_out_mJ"):
         assert past[key] == pytest.approx(near[key], rel=1e-6), key
     # The relaxations ran past the recorded control: 0.1 - 2e-3 of the leg's largest step
-    # (its range / cycle.steps = 29 / 24 mm^3) in the leg's direction; without the overshoot
+    # (its range / cycle.steps, 29 / 24 mm^3) in the leg's direction; without the overshoot
     # at it.
-    largest = 29.0 / 24
+    largest = scene["loading"]["volume_change"] / scene["cycle"]["steps"]
     folds = [e for e in summary["snap_events"] if e["type"] == "limit point"]
     assert len(folds) >= 2
     for event in folds:

@@ -85,18 +85,26 @@ def test_a_shell_on_the_same_mesh_factorises_in_a_fraction_of_the_solid_flops():
     assert shell5["factor_entries"] < 0.3 * solid["factor_entries"]
 
 
-def test_the_scene_runs_at_the_stored_ladders_default_fidelity():
+def test_the_scene_runs_at_the_stored_ladders_default_fidelity(monkeypatch, tmp_path):
     # The reference scene's fidelity (and make demo's) is the rung the stored ladder
     # (benchmarks/results/actuator.json) picks by the 2 % rule: the scene resolved with the
     # rung's overrides is the scene itself (since session 19 mesh 0.4; 0.35 before).
     from pathlib import Path
 
+    from mpi4py import MPI
+
+    import benchmarks.common
     from benchmarks.actuator import COMMON, SCENE
     from workbench.commands.run import load_scene
+
+    monkeypatch.setattr(benchmarks.common, "RESULTS", tmp_path)  # report() writes its JSON
 
     stored = json.loads(
         (Path(__file__).resolve().parents[1] / "benchmarks/results/actuator.json").read_text()
     )
+    # the stored choice is the rule's on the stored rows (report() picks it again)
+    again = report(MPI.COMM_SELF, stored["rows"], "actuator-test", {})
+    assert again["default_fidelity"] == stored["default_fidelity"]
     rows = {r["label"]: r for r in stored["rows"]}
     default = rows[stored["default_fidelity"]]
     assert default["max_rel_difference"] <= stored["tolerance"]

@@ -470,7 +470,8 @@ class DeviceCycleRunner:
             if kind == "limit point":  # just past the fold, kicked along the last secant
                 x_fold, c_fold, x_prev = fold
                 c_snap = c_fold + direction * 2.0 * min_step
-                overshoot = s.relaxation.fold_overshoot * max_step
+                # not past the leg's end (a fold next to it)
+                overshoot = min(s.relaxation.fold_overshoot * max_step, abs(end - c_fold))
                 if overshoot > 2.0 * min_step:
                     c_relax = c_fold + direction * overshoot
                 control.target = c_snap if c_relax is None else c_relax
@@ -608,7 +609,8 @@ class DeviceCycleRunner:
         """The kick at a limit point: the shell moves on along the branch's tangent there.
 
         The last secant, scaled to ``fold_kick`` (max norm); without it the flow would
-        crawl through the fold's bottleneck, driven only by the 2 min_step beyond it.
+        crawl through the fold's bottleneck, driven only by the setting's distance past the
+        fold (2 min_step, or ``fold_overshoot`` x the largest step).
         """
         pb = self.problem
         scale = pb.max_displacement_change(x_fold, x_before)

@@ -24,6 +24,12 @@ more than ``max_move`` (max norm, mm) raises it, a smaller one lowers it, so the
 resolved where the shell accelerates and turns into Newton's method as it lands. Every
 ``landing`` check tries a plain static solve from the flow's state: it is the landing state
 when it converges next to it and the inertia count says it is stable under the device.
+
+A limit point's flow may start a little past the snap's setting (``fold_overshoot``), where it
+leaves the fold's neighbourhood sooner; the device goes back to the snap's setting once the
+shell has moved by ``max_move`` (``relax``'s ``release``), so the landing is the one there. A
+stable state that exists at the snap's setting but not at the start's, and lies within
+``max_move`` of the fold, could still be passed: a smaller overshoot is the remedy.
 """
 
 from __future__ import annotations
@@ -71,9 +77,10 @@ class RelaxationSettings:
             the first escape kick from a saddle (doubled at each further escape).
         fold_kick: At a limit point, the kick along the branch's last secant (mm, max norm).
         fold_overshoot: At a limit point, the flow starts at this fraction of the leg's
-            largest step past the fold (at least 2 ``min_step``), where it leaves the fold's
+            largest step past the fold (not past the leg's end), where it leaves the fold's
             neighbourhood sooner, and goes on at the snap's own setting (2 ``min_step`` past
-            the fold) once it has left (``relax``'s ``release``); 0: all of it there.
+            the fold) once it has left (``relax``'s ``release``). A value that does not
+            reach beyond 2 ``min_step`` (0 among them): all of the flow at the snap's setting.
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
@@ -314,7 +321,8 @@ def relax(
 
     Args:
         problem: The :class:`workbench.problem.CavityProblem`, built with ``term`` as its
-            extra residual, its control set to the device at the snap's setting.
+            extra residual, its control set to the device at the snap's setting (or, with
+            ``release``, at the setting the flow starts from).
         term: The relaxation term of ``problem``.
         settings: Step control.
         device: Name of the device (for the log).
@@ -370,142 +378,143 @@ def relax(
 
     n_local = len(problem.state.x.array)
     recent = deque([x.copy()], maxlen=RECENT_STEPS)  # the last accepted states (diagnosis)
-    for steps in range(1, settings.max_steps + 1):
-        x_k = problem.get_state()
-        local_k = problem.state.x.array.copy()
-        centre = local_k
-        if velocity is not None:
-            # The inertial drift mu (u_k - u_{k-1}), at most max_move: beyond that it is no
-            # longer the flow's prediction but a ballistic coast that sigma cannot brake.
-            drift = settings.momentum * velocity
-            size = problem.max_displacement(drift)
-            if size > settings.max_move:
-                drift *= settings.max_move / size
-            centre = local_k + drift
-        term.start.x.array[:] = centre
-        term.shift.value = sigma
-        step_tolerances(True)
-        if velocity is not None:  # Newton starts from the centre (the motion's prediction)
-            guess = x_k.copy()
-            n = problem.system.n_owned
-            guess[:n] = centre[:n]
-            problem.set_state(guess)
-        problem.invalidate()
-        budget = system.max_jacobians
-        if system.reuse_ratio > 0.0:  # (plain Newton: a Jacobian per iteration, no tightening)
-            system.max_jacobians = min(budget or STEP_JACOBIANS, STEP_JACOBIANS)
-        try:
-            result = problem.solve()
-        finally:
-            system.max_jacobians = budget
-        ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
-        pi_new = energy() if ok else math.inf
-        # Minimizing movement: Pi(u_{k+1}) + sigma/2 |du|_M^2 <= Pi(u_k); a rise (beyond
-        # round-off) means Newton found a saddle of the step problem.
-        descent = velocity is not None or pi_new <= pi_k + 1e-12 * max(1.0, abs(pi_k))
-        if not ok or not descent:
+    try:
+        for steps in range(1, settings.max_steps + 1):
+            x_k = problem.get_state()
+            local_k = problem.state.x.array.copy()
+            centre = local_k
+            if velocity is not None:
+                # The inertial drift mu (u_k - u_{k-1}), at most max_move: beyond that it is no
+                # longer the flow's prediction but a ballistic coast that sigma cannot brake.
+                drift = settings.momentum * velocity
+                size = problem.max_displacement(drift)
+                if size > settings.max_move:
+                    drift *= settings.max_move / size
+                centre = local_k + drift
+            term.start.x.array[:] = centre
+            term.shift.value = sigma
+            step_tolerances(True)
+            if velocity is not None:  # Newton starts from the centre (the motion's prediction)
+                guess = x_k.copy()
+                n = problem.system.n_owned
+                guess[:n] = centre[:n]
+                problem.set_state(guess)
+            problem.invalidate()
+            budget = system.max_jacobians
+            if system.reuse_ratio > 0.0:  # (plain Newton: a Jacobian per iteration, no tightening)
+                system.max_jacobians = min(budget or STEP_JACOBIANS, STEP_JACOBIANS)
+            try:
+                result = problem.solve()
+            finally:
+                system.max_jacobians = budget
+            ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
+            pi_new = energy() if ok else math.inf
+            # Minimizing movement: Pi(u_{k+1}) + sigma/2 |du|_M^2 <= Pi(u_k); a rise (beyond
+            # round-off) means Newton found a saddle of the step problem.
+            descent = velocity is not None or pi_new <= pi_k + 1e-12 * max(1.0, abs(pi_k))
+            if not ok or not descent:
+                info(
+                    comm,
+                    f"    pseudo-time step {steps} rejected: sigma = {sigma:.3g}, "
+                    + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else _newton_story(result)),
+                )
+                problem.set_state(x_k)
+                # Retried at 3 sigma, the floor from then on (decaying): leaving a fold, the
+                # negative curvature the flow must stay above grew by ~1.8x per step, so a floor
+                # of 2 sigma let every other step fail (3 LUs each; README "Speed").
+                sigma *= 3.0
+                floor = max(floor, sigma)
+                rejected_in_row += 1
+                if rejected_in_row > 1:
+                    # The motion is kept over one rejection (sigma was too small for the step, the
+                    # direction was right: escaping a fold, the negative curvature grows as the
+                    # shell moves and every other step is rejected); two in a row start it afresh.
+                    velocity = None
+                if sigma > STUCK_SHIFT:
+                    message = f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); " + (
+                        f"over its last {len(recent) - 1} accepted steps the flow's "
+                        + _localisation(problem, recent[0], x_k)
+                        if len(recent) > 1
+                        else "no step was accepted"
+                    )
+                    break
+                continue
+            move = problem.max_displacement_change(problem.get_state(), x_k)
+            # The force-driven part of the move (from the centre): what sigma controls.
+            x_centre = x_k.copy()
+            x_centre[: problem.system.n_owned] = centre[: problem.system.n_owned]
+            pushed = problem.max_displacement_change(problem.get_state(), x_centre)
             info(
                 comm,
-                f"    pseudo-time step {steps} rejected: sigma = {sigma:.3g}, "
-                + (f"Pi rose by {pi_new - pi_k:.3g} mJ" if ok else _newton_story(result)),
+                f"    pseudo-time step {steps}: sigma = {sigma:.3g}, move {move:.3g} mm "
+                f"(pushed {pushed:.3g}), "
+                f"Pi {pi_new:.6g} mJ, {result.iterations} its, "
+                f"{result.extra.get('jacobians', '-')} LUs",
             )
-            problem.set_state(x_k)
-            # Retried at 3 sigma, the floor from then on (decaying): leaving a fold, the
-            # negative curvature the flow must stay above grew by ~1.8x per step, so a floor
-            # of 2 sigma let every other step fail (3 LUs each; README "Speed").
-            sigma *= 3.0
-            floor = max(floor, sigma)
-            rejected_in_row += 1
-            if rejected_in_row > 1:
-                # The motion is kept over one rejection (sigma was too small for the step, the
-                # direction was right: escaping a fold, the negative curvature grows as the
-                # shell moves and every other step is rejected); two in a row start it afresh.
-                velocity = None
-            if sigma > STUCK_SHIFT:
-                message = f"the pseudo-time step failed up to sigma = {sigma:.3g} (stuck); " + (
-                    f"over its last {len(recent) - 1} accepted steps the flow's "
-                    + _localisation(problem, recent[0], x_k)
-                    if len(recent) > 1
-                    else "no step was accepted"
-                )
-                break
-            continue
-        move = problem.max_displacement_change(problem.get_state(), x_k)
-        # The force-driven part of the move (from the centre): what sigma controls.
-        x_centre = x_k.copy()
-        x_centre[: problem.system.n_owned] = centre[: problem.system.n_owned]
-        pushed = problem.max_displacement_change(problem.get_state(), x_centre)
-        info(
-            comm,
-            f"    pseudo-time step {steps}: sigma = {sigma:.3g}, move {move:.3g} mm "
-            f"(pushed {pushed:.3g}), "
-            f"Pi {pi_new:.6g} mJ, {result.iterations} its, "
-            f"{result.extra.get('jacobians', '-')} LUs",
-        )
-        pi_k = pi_new
-        rejected_in_row = 0
-        velocity = problem.state.x.array[:n_local] - local_k
-        recent.append(problem.get_state())
-        left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
-        if release is not None and left:
-            # Out of the fold's neighbourhood: the rest of the flow (which basin it reaches)
-            # at the snap's own setting. Pi changes with the setting: descent restarts.
-            info(comm, "    escaped: the device back at the snap's setting")
-            release()
-            release, pi_k = None, math.inf
-        stop = abort() if abort is not None else None
-        if stop:
-            message = stop
-            break
-        # sigma follows the motion (~max_move per step while the shell travels), not below
-        # the floor, which decays so that a stiffening landing basin is felt.
-        floor *= 0.9
-        sigma = max(
-            settings.min_shift,
-            floor,
-            escape_floor,
-            sigma * min(4.0, max(0.5, pushed / settings.max_move)),
-        )
-        since_try += 1
-        # Try to land once the flow slows down after it has left the start (or late).
-        slow = move < settings.landing_move * settings.max_move
-        resting = move < 1e-3 * settings.landing_move * settings.max_move
-        if slow and since_try >= 2 and (left or resting or steps >= 30):
-            since_try = 0
-            if release is not None:  # land at the snap's own setting
+            pi_k = pi_new
+            rejected_in_row = 0
+            velocity = problem.state.x.array[:n_local] - local_k
+            recent.append(problem.get_state())
+            left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
+            if release is not None and left:
+                # Out of the fold's neighbourhood: the rest of the flow (which basin it reaches)
+                # at the snap's own setting. Pi changes with the setting: descent restarts.
+                info(comm, "    escaped: the device back at the snap's setting")
                 release()
                 release, pi_k = None, math.inf
-            x_flow = problem.get_state()
-            term.shift.value = 0.0
-            step_tolerances(False)
-            problem.invalidate()
-            result = problem.solve()
-            ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
-            if (
-                ok
-                and problem.max_displacement_change(problem.get_state(), x_flow) < settings.max_move
-            ):
-                if is_stable():
-                    landed = True
-                    break
-                if escape is not None and escapes < MAX_ESCAPES:
-                    # At rest on a saddle: leave it along its most unstable mode.
-                    amplitude = settings.perturbation * 2.0**escapes
-                    mode = escape(amplitude)
-                    escape_floor = settings.initial_shift * 3.0**escapes
-                    escapes += 1
-                    if mode is not None:
-                        info(
-                            comm,
-                            f"    on an unstable equilibrium: kicked {amplitude:.3g} mm along "
-                            f"its most unstable mode, sigma >= {escape_floor:.3g} from here",
-                        )
-                        problem.set_state(_downhill(problem, problem.get_state(), mode, energy))
-                        sigma, floor, velocity, pi_k = escape_floor, 0.0, None, math.inf
-                        continue
-            problem.set_state(x_flow)
-    if release is not None:
-        release()
+            stop = abort() if abort is not None else None
+            if stop:
+                message = stop
+                break
+            # sigma follows the motion (~max_move per step while the shell travels), not below
+            # the floor, which decays so that a stiffening landing basin is felt.
+            floor *= 0.9
+            sigma = max(
+                settings.min_shift,
+                floor,
+                escape_floor,
+                sigma * min(4.0, max(0.5, pushed / settings.max_move)),
+            )
+            since_try += 1
+            # Try to land once the flow slows down after it has left the start (or late).
+            slow = move < settings.landing_move * settings.max_move
+            resting = move < 1e-3 * settings.landing_move * settings.max_move
+            if slow and since_try >= 2 and (left or resting or steps >= 30):
+                since_try = 0
+                if release is not None:  # land at the snap's own setting
+                    info(comm, "    resting: the device back at the snap's setting to land")
+                    release()
+                    release, pi_k = None, math.inf
+                x_flow = problem.get_state()
+                term.shift.value = 0.0
+                step_tolerances(False)
+                problem.invalidate()
+                result = problem.solve()
+                ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
+                near = problem.max_displacement_change(problem.get_state(), x_flow)
+                if ok and near < settings.max_move:
+                    if is_stable():
+                        landed = True
+                        break
+                    if escape is not None and escapes < MAX_ESCAPES:
+                        # At rest on a saddle: leave it along its most unstable mode.
+                        amplitude = settings.perturbation * 2.0**escapes
+                        mode = escape(amplitude)
+                        escape_floor = settings.initial_shift * 3.0**escapes
+                        escapes += 1
+                        if mode is not None:
+                            info(
+                                comm,
+                                f"    on an unstable equilibrium: kicked {amplitude:.3g} mm along "
+                                f"its most unstable mode, sigma >= {escape_floor:.3g} from here",
+                            )
+                            problem.set_state(_downhill(problem, problem.get_state(), mode, energy))
+                            sigma, floor, velocity, pi_k = escape_floor, 0.0, None, math.inf
+                            continue
+                problem.set_state(x_flow)
+    finally:
+        if release is not None:  # the device back at the snap's setting, whatever happened
+            release()
     term.shift.value = 0.0
     step_tolerances(False)
     problem.invalidate()
