@@ -479,7 +479,7 @@ class MeshOptions:
             uncontrolled imperfection). Ignored by the other variants.
     """
 
-    size: float = 0.35
+    size: float = 0.4
     layers: int = 1
     order: int = 2
     refine_factor: float = 0.5
