@@ -346,22 +346,24 @@ def validate_scene(scene: dict) -> None:
         ActuatorSettings.from_scene(scene)
 
 
-# Cost model of one actuator point on one rank: wall time ~ C cells^1.2 x the model's factor,
-# cells of the half model ~ 9.5 (D / size)^2 (measured: D = 10, size 0.5 -> 3797 cells; 0.35 ->
-# 7191; 0.3 -> 9486). C is calibrated on the finished points of a sweep (see workbench.sweep);
-# this default is the reference scene's volume cycle with the solid at size 0.5, one rank beside
-# another (as two groups of a sweep run), the mirror probe off: session 18, 288 s (at size 0.35
-# 599 s). The shell's cycle takes 0.28 of the solid's at size 0.5 (82 s; session 17, before the
-# Newton factorisation served as the probe: 0.37); the mirror probe (its own LDL^T per state)
-# adds ~20 % (session 17's share; session 18 on 2 ranks: 70 of 362 s).
-COST_PER_CELL_POWER = 1.2
-DEFAULT_COST_COEFFICIENT = 288.0 / 3797.0**COST_PER_CELL_POWER
-SHELL_COST_FACTOR = 0.3
+# Cost model of one actuator point on one rank: wall time ~ C cells^q x the model's factor,
+# cells of the half model ~ 9.5 (D / size)^2 (measured: D = 10, size 0.5 -> 3797 cells; 0.4 ->
+# 5581; 0.35 -> 7191; 0.3 -> 9486: the estimate is 6-8 % high below 0.5). C is calibrated on
+# the finished points of a sweep (see workbench.sweep); this default is the reference scene's
+# volume cycle with the solid at size 0.5, one rank beside another (as two groups of a sweep
+# run), the mirror probe off: session 19, 256.4 s (size 0.4 374.8 s, 0.35 534.8 s: with the
+# estimated cells q = 1 fits them to -2..+7 %; session 18's q = 1.2 gave +13..+17 %, its LUs
+# now a smaller share). The shell's cycle takes 0.34 of the solid's at size 0.5 (86.4 s); the
+# mirror probe (its own LDL^T per state) adds ~20 % (session 17's share; session 19 on 2 ranks:
+# 47 of 254 s).
+COST_PER_CELL_POWER = 1.0
+DEFAULT_COST_COEFFICIENT = 256.4 / 3797.0**COST_PER_CELL_POWER
+SHELL_COST_FACTOR = 0.34
 MIRROR_PROBE_COST_FACTOR = 1.2
 
 
 def cost_model(scene: dict) -> float:
-    """Relative cost of a point (estimated cells ** 1.2 x the model's factor), for the ETA."""
+    """Relative cost of a point (estimated cells ** q x the model's factor), for the ETA."""
     geometry, mesh = scene.get("geometry", {}), scene.get("mesh", {})
     model = scene.get("model", {})
     diameter, size = float(geometry.get("D", 10.0)), float(mesh.get("size", 0.5))

@@ -48,6 +48,7 @@ from workbench.config import SettingsError
 from workbench.groups import empty_garbage, free_group, jit_cache
 from workbench.log import file_handler, setup_logging
 from workbench.study import (
+    COST_PER_CELL_POWER,
     DEFAULT_COST_COEFFICIENT,
     Study,
     StudyPoint,
@@ -553,7 +554,7 @@ def dry_run(study: Study, out: Path, ranks_per_point: int, n_ranks: int) -> str:
         f"{sum(1 for p in points if p.invalid)} invalid, "
         f"{len(points) - len(todo) - sum(1 for p in points if p.invalid)} done; "
         f"estimated {total / groups / 60:.1f} min on {groups} group(s) of {ranks_per_point} "
-        f"rank(s) (cost coefficient {coefficient:.3g} s per cell^1.2"
+        f"rank(s) (cost coefficient {coefficient:.3g} s per cell^{COST_PER_CELL_POWER:g}"
         f"{', fitted to finished points' if coefficient != DEFAULT_COST_COEFFICIENT else ''})"
     )
     return "\n".join(lines)
