@@ -499,6 +499,7 @@ class DeviceCycleRunner:
                     )
                 return None
 
+            c_start = float(control.target)  # where the flow starts
             result = relax(
                 pb,
                 self.term,
@@ -520,7 +521,7 @@ class DeviceCycleRunner:
                 "fold_predicted": path.fold_predicted if kind == "limit point" else None,
                 "control": c_snap,
                 # where the flow started (past c_snap: snap.fold_overshoot)
-                "relaxed_at": c_snap if c_relax is None else c_relax,
+                "relaxed_at": c_start,
                 "volume": origin[0],
                 "pressure": origin[1],
                 "landed": result.landed,

@@ -376,6 +376,15 @@ def relax(
         rtol, atol, stol, max_it = tolerances
         snes.setTolerances(rtol=max(rtol, settings.step_rtol) if loose else rtol, atol=atol)
 
+    def back_at_snap(why: str | None) -> None:
+        """The device back at the snap's setting (``release``), once; Pi changes with it."""
+        nonlocal release, pi_k
+        if release is not None:
+            if why is not None:
+                info(comm, f"    {why}: the device back at the snap's setting")
+            release()
+            release, pi_k = None, math.inf
+
     n_local = len(problem.state.x.array)
     recent = deque([x.copy()], maxlen=RECENT_STEPS)  # the last accepted states (diagnosis)
     try:
@@ -456,12 +465,10 @@ def relax(
             velocity = problem.state.x.array[:n_local] - local_k
             recent.append(problem.get_state())
             left = problem.max_displacement_change(problem.get_state(), x_start) > settings.max_move
-            if release is not None and left:
+            if left:
                 # Out of the fold's neighbourhood: the rest of the flow (which basin it reaches)
-                # at the snap's own setting. Pi changes with the setting: descent restarts.
-                info(comm, "    escaped: the device back at the snap's setting")
-                release()
-                release, pi_k = None, math.inf
+                # at the snap's own setting.
+                back_at_snap("escaped")
             stop = abort() if abort is not None else None
             if stop:
                 message = stop
@@ -481,18 +488,16 @@ def relax(
             resting = move < 1e-3 * settings.landing_move * settings.max_move
             if slow and since_try >= 2 and (left or resting or steps >= 30):
                 since_try = 0
-                if release is not None:  # land at the snap's own setting
-                    info(comm, "    resting: the device back at the snap's setting to land")
-                    release()
-                    release, pi_k = None, math.inf
+                back_at_snap("resting")  # land at the snap's own setting
                 x_flow = problem.get_state()
                 term.shift.value = 0.0
                 step_tolerances(False)
                 problem.invalidate()
                 result = problem.solve()
                 ok = bool(comm.allreduce(int(result.converged), op=MPI.MIN))
-                near = problem.max_displacement_change(problem.get_state(), x_flow)
-                if ok and near < settings.max_move:
+                if ok and (
+                    problem.max_displacement_change(problem.get_state(), x_flow) < settings.max_move
+                ):
                     if is_stable():
                         landed = True
                         break
@@ -513,8 +518,7 @@ def relax(
                             continue
                 problem.set_state(x_flow)
     finally:
-        if release is not None:  # the device back at the snap's setting, whatever happened
-            release()
+        back_at_snap(None)  # whatever happened
     term.shift.value = 0.0
     step_tolerances(False)
     problem.invalidate()
