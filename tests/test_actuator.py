@@ -273,6 +273,40 @@ def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(devi
     assert all(e["relaxed_at"] == e["control"] for e in at_fold["snap_events"])
 
 
+def test_the_unloading_takes_the_loadings_states_where_it_runs_back_along_its_branch(
+    device_run, tmp_path
+):
+    # cycle.retrace (default true): the unloading runs back from the top along the branch the
+    # loading reached it on (to that branch's landing), and after the snap back it lands on
+    # the branch the loading left rest on; a step to the nearest loading state there tells
+    # (to 1e-6 mm) that it is the same branch, and the rest of the way is the loading's
+    # states, not solved again. Measured on this dome: 79 -> 49 states (35 taken), the same
+    # loading snap, the unloading's fold located within min_step (1.2e-3 mm^3) of the one
+    # found by stepping (its pressure then to 4e-4: p ~ sqrt(V_fold - V) next to a fold),
+    # W_in equal, W_out to 3e-7.
+    _, summary, ds = device_run
+    scene = load_scene("studies/scenes/eccentric_dome.toml", [*DEVICE, "cycle.retrace=false"])
+    assert run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False) == 0
+    stepped = json.loads((tmp_path / "summary.json").read_text())
+    taken, solved = summary["devices"]["volume"], stepped["devices"]["volume"]
+    assert solved["retraced_states"] == 0 and taken["retraced_states"] >= 20
+    assert summary["steps"] <= stepped["steps"] - taken["retraced_states"] + 5
+    assert len(taken["jumps"]) == len(solved["jumps"]) >= 2
+    largest = scene["loading"]["volume_change"] / scene["cycle"]["steps"]
+    for a, b in zip(taken["jumps"], solved["jumps"], strict=True):
+        assert a["phase"] == b["phase"]
+        assert a["control"] == pytest.approx(b["control"], abs=scene["cycle"]["min_step"] * largest)
+        assert a["from_pressure"] == pytest.approx(b["from_pressure"], rel=2e-3)
+        assert a["to_pressure"] == pytest.approx(b["to_pressure"], rel=2e-3)
+    for key in ("W_in_mJ", "W_out_mJ"):
+        assert taken[key] == pytest.approx(solved[key], rel=1e-6), key
+    # The states taken are the loading's own records: the unloading ends at the rest record.
+    loading = ds["volume_loading_position"].values.astype(int)
+    unloading = ds["volume_unloading_position"].values.astype(int)
+    assert len(np.intersect1d(loading, unloading)) >= taken["retraced_states"]
+    assert unloading[-1] == loading[0] == 0
+
+
 def _inflate(variant: str, mirror: bool, volumes) -> dict:
     """The eccentric thick dome of SMALL (s = 2) inflated under volume control to ``volumes``."""
     from workbench.actuator import ActuatorModel

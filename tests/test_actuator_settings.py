@@ -42,6 +42,7 @@ def test_reference_scene_resolves():
         ("snap.metric='l2'", "snap.metric"),
         ("snap.fold_kick=0.0", "snap.fold_kick = 0.0 is outside the valid range"),
         ("snap.fold_overshoot=0.6", "snap.fold_overshoot = 0.6 is outside the valid range"),
+        ("cycle.retrace=1", "cycle.retrace must be true or false"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
     ],
@@ -57,11 +58,13 @@ def test_optional_settings_have_their_defaults_and_can_be_set():
     s = ActuatorSettings.from_scene(load_scene(SCENE))
     assert s.cycle.relaxation.fold_kick == 0.1
     assert s.cycle.relaxation.fold_overshoot == 0.1
+    assert s.cycle.retrace is True
     s = ActuatorSettings.from_scene(
-        load_scene(SCENE, ["snap.fold_kick=0.05", "snap.fold_overshoot=0.0"])
+        load_scene(SCENE, ["snap.fold_kick=0.05", "snap.fold_overshoot=0.0", "cycle.retrace=false"])
     )
     assert s.cycle.relaxation.fold_kick == 0.05
     assert s.cycle.relaxation.fold_overshoot == 0.0
+    assert s.cycle.retrace is False
 
 
 def test_device_method_and_branching_need_the_inertia_count():

@@ -164,14 +164,14 @@ def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "measured_s"),
     [
-        # Session 19, this 2-core machine, 1 rank beside another run (as a sweep's two
+        # Session 20, this 2-core machine, 1 rank beside another run (as a sweep's two
         # groups), the volume cycle, mirror probe off (the model's coefficient comes from the
-        # first, the shell's factor from the last; the others are its predictions: 534.8 s
-        # predicted -2 %, 374.8 s +7 %).
-        (["mesh.size=0.5"], 256.4),
-        (["mesh.size=0.4"], 374.8),
-        (["mesh.size=0.35"], 534.8),
-        (["mesh.size=0.5", "model.formulation='shell'"], 86.4),
+        # first, the shell's factor from the last; the others are its predictions: 440.0 s
+        # predicted -6 %, 324.4 s -2 %).
+        (["mesh.size=0.5"], 202.9),
+        (["mesh.size=0.4"], 324.4),
+        (["mesh.size=0.35"], 440.0),
+        (["mesh.size=0.5", "model.formulation='shell'"], 72.4),
     ],
 )
 def test_the_cost_model_predicts_measured_cycle_times(overrides, measured_s):

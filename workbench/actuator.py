@@ -1154,6 +1154,7 @@ def device_qois(result: dict, device: str) -> dict:
         "W_out_mJ": cycle.work_out,
         "W_in_trapezoid_mJ": cycle.work_in_trapezoid,
         "W_out_trapezoid_mJ": cycle.work_out_trapezoid,
+        "retraced_states": cycle.retraced_states,
         "swept_area_mm2": abs(loop_area(x, z)),
         # Extents of the device's own cycle (its states and landings, not other devices').
         "tip_extent_x_mm": float(np.ptp(x)) if len(x) else 0.0,

@@ -47,6 +47,7 @@ OPTIONAL_SETTINGS = {
     "geometry.tip_cut": str,
     "snap.fold_kick": float,
     "snap.fold_overshoot": float,
+    "cycle.retrace": bool,
 }
 """Settings with a default that scene files need not list (``--set``, a study's ``[study.set]``,
 axes, derived and refined settings may add them), with the type of their values: a key added to

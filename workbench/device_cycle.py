@@ -29,7 +29,7 @@ import numpy as np
 from workbench import MBAR
 from workbench.branching import critical_mode
 from workbench.cavity import GasControl, PressureControl, VolumeControl
-from workbench.config import check_keys, check_range
+from workbench.config import SettingsError, check_keys, check_range
 from workbench.hysteresis import DeviceCycle, Jump, jump_work
 from workbench.log import info
 from workbench.relaxation import RelaxationSettings, device_energy, relax
@@ -41,6 +41,12 @@ UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
 # mirrored full reference dome (mesh 0.5): 1.2e-8 at its antisymmetric bifurcation; its
 # snaps release 16 % and 8 % (the half model at mesh 0.5).
 SWITCH_ENERGY = 1e-6
+# An unloading state this close (mm, max norm of the displacement) to a loading state at the
+# same control is on the loading's branch, whose states the unloading then takes over
+# (DeviceCycleRunner._traced_ahead). Two Newton solutions of one branch at one control agree to
+# the solver's tolerance (~1e-9 mm measured on the reference dome); other branches lie far
+# (the snaps' landings move the shell by 0.5-3 mm).
+RETRACE_TOLERANCE = 1e-6
 
 
 def snap_streak(
@@ -74,6 +80,9 @@ class CycleSettings:
         fold_approach: Fraction of the way to a predicted limit point a step may go (see
             :attr:`workbench.stepping.StepSettings.fold_guard`); 0 turns the prediction off
             (the limit point is then found by failed, halved steps).
+        retrace: The unloading takes the loading's states where it runs back along a branch
+            the loading traced (:meth:`DeviceCycleRunner._traced_ahead`) instead of solving
+            them again; false: every unloading state is solved.
         relaxation: The pseudo-time relaxation of a snap.
     """
 
@@ -82,13 +91,19 @@ class CycleSettings:
     bisections: int = 4
     max_snaps: int = 6
     fold_approach: float = 0.7
+    retrace: bool = True
     relaxation: RelaxationSettings = field(default_factory=RelaxationSettings)
 
     @classmethod
     def from_dict(cls, cycle: dict, snap: dict) -> CycleSettings:
         check_keys(
-            "cycle", cycle, ["steps", "min_step", "bisections", "max_snaps", "fold_approach"]
+            "cycle",
+            cycle,
+            ["steps", "min_step", "bisections", "max_snaps", "fold_approach", "retrace"],
         )
+        retrace = cycle.get("retrace", True)
+        if not isinstance(retrace, bool):
+            raise SettingsError(f"cycle.retrace must be true or false, got {retrace!r}")
         return cls(
             steps=int(check_range("cycle.steps", cycle.get("steps", 24), 1, 10000)),
             min_step=check_range(
@@ -99,6 +114,7 @@ class CycleSettings:
             fold_approach=check_range(
                 "cycle.fold_approach", cycle.get("fold_approach", 0.7), 0.0, 0.95
             ),
+            retrace=retrace,
             relaxation=RelaxationSettings.from_dict(snap),
         )
 
@@ -345,20 +361,35 @@ class DeviceCycleRunner:
         # act): a full first step from rest converged onto another branch once.
         first_step = 0.1 * max_step
         x_before = None  # the stable state before x_stable (the secant at a limit point)
+        seed = None  # states before the current one on its branch (after a retrace)
+        # Unloading: try the loading's stretches (until a state is not on them).
+        retrace = phase == "unloading" and s.retrace
         while True:
             x_stable = pb.get_state()
             c_stable = float(control.target)
             index_stable = positions[-1]
             path = None
+            target, confirm = end, None
             if crossed is not None:
                 # Handed over just past a loss of stability (the current state, unstable):
                 # resolved as if this model's own step had crossed it.
                 (x_stable, c_stable, index_stable), crossed = crossed, None
                 path = PathResult(status="stopped_by_condition")
+            elif retrace and not self.on_full:
+                ahead = self._traced_ahead(cycle, index_stable, c_stable, end)
+                if ahead and ahead[0][0] == index_stable:  # the current state is traced
+                    seed, first_step, x_before = self._take_traced(ahead, positions, cycle, end)
+                    if float(control.target) == end:  # (the stretch's own control value)
+                        return True
+                    continue
+                if ahead:  # a step to the first of them tells whether this is its branch
+                    confirm = ahead[0]
+                    target = confirm[1]
             recorded, reached = [], [False]
+            traced = [(index_stable, c_stable, x_stable)]  # the stretch this segment traces
             lost = [False]  # the mirror symmetry (half model with a mirror follower)
 
-            def unstable(rec=recorded, reached=reached, lost=lost) -> bool:
+            def unstable(rec=recorded, reached=reached, lost=lost, traced=traced) -> bool:
                 nonlocal x_stable, c_stable, index_stable, x_before
                 index, count = self._last
                 if self.mirror is not None and not self.on_full and self.mirror.breaks_at(index):
@@ -369,18 +400,46 @@ class DeviceCycleRunner:
                 rec.append(index)
                 x_before = x_stable
                 x_stable, c_stable, index_stable = pb.get_state(), float(control.target), index
+                traced.append((index, c_stable, x_stable))
                 if stop_volume is not None and pb.cavity_volume() >= stop_volume:
                     reached[0] = True
                 return reached[0]
 
             if path is None:
-                path = follower.follow([end], stop_when=unstable, first_step=first_step)
+                path = follower.follow(
+                    [target], stop_when=unstable, first_step=first_step, history=seed
+                )
+                seed = None
+                if phase == "loading" and not self.on_full and len(traced) > 1:
+                    cycle["stretches"].append(traced)
             positions.extend(recorded)
             if lost[0]:
                 # The full model resolves what the half model cannot see: from the state that
                 # broke the symmetry (an equilibrium of both), unstable in the full model.
                 crossed = self._hand_over(device, x_stable, c_stable, index_stable)
                 return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps, crossed)
+            if confirm is not None and path.status == "complete":
+                x = pb.get_state()
+                distance = pb.max_displacement_change(x, confirm[2])
+                if distance <= RETRACE_TOLERANCE:  # on the loading's branch: take its states
+                    info(
+                        self.comm,
+                        f"  {device} {phase}: the step to {device} = {confirm[1]:.6g} reached "
+                        f"state {confirm[0] + 1} of the loading ({distance:.2g} mm from it)",
+                    )
+                    ahead = self._traced_ahead(cycle, confirm[0], confirm[1], end)
+                    if ahead:
+                        seed, first_step, x_before = self._take_traced(ahead, positions, cycle, end)
+                        if float(control.target) == end:
+                            return True
+                else:
+                    retrace = False  # another branch: stepped (until the next snap)
+                    info(
+                        self.comm,
+                        f"  {device} {phase}: not on the loading's branch at {device} = "
+                        f"{confirm[1]:.6g} (state {confirm[0] + 1} is {distance:.3g} mm away)",
+                    )
+                continue
             if path.status == "complete" or reached[0]:
                 return True
             direction = np.sign(end - c_stable)
@@ -596,6 +655,7 @@ class DeviceCycleRunner:
                 f"{event['energy_released_mJ']:.3g} mJ released",
             )
             first_step = 0.1 * max_step  # the predictor starts afresh after a snap
+            retrace = phase == "unloading" and s.retrace
             if self.mirror is not None:
                 if self._hand_back_if_symmetric(device):
                     return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps)
@@ -605,6 +665,66 @@ class DeviceCycleRunner:
                     return self._leg(
                         device, end, phase, cycle, stop_volume, max_step, snaps, crossed
                     )
+
+    @staticmethod
+    def _traced_ahead(cycle: dict, index: int, control: float, end: float) -> list:
+        """The loading's traced states the unloading meets next, in its order of travel.
+
+        A loading stretch (equilibria between two snaps, stable under the device, traced by
+        continuation in one direction of the control c) is one branch with one state per c.
+        If the unloading's current state (record ``index``, at ``control``) is one of them,
+        the unloading follows that branch back through the stretch's earlier states: those
+        are returned (the current one first). If it is not but ``control`` lies inside a
+        stretch's range, the stretch's states beyond it are returned: the first one is the
+        step that tells whether the state is on that branch. Only states up to ``end`` count.
+        [] if there is none.
+        """
+        direction = np.sign(end - control)
+        for stretch in cycle["stretches"]:
+            backward = stretch[::-1]  # the unloading runs against the loading's direction
+            if any(i == index for i, _, _ in stretch):
+                k = next(n for n, (i, _, _) in enumerate(backward) if i == index)
+                ahead = backward[k:]
+            else:
+                controls = [c for _, c, _ in stretch]
+                if not min(controls) < control < max(controls):
+                    continue
+                ahead = [s for s in backward if direction * (s[1] - control) > 0.0]
+            ahead = [s for s in ahead if direction * (end - s[1]) >= 0.0]
+            if len(ahead) > 1 or (ahead and ahead[0][0] != index):
+                return ahead
+        return []
+
+    def _take_traced(self, ahead: list, positions: list, cycle: dict, end: float) -> tuple:
+        """Take the loading's states ``ahead`` (the first is the current one) as the leg's.
+
+        No solve: they are the equilibria the unloading would find on that branch. The
+        problem is left at the last of them, short of the leg's ``end`` with the probe's
+        factorisation of it (its tangent for the next step). Returns (the predictor's seed:
+        the two states before it, the next step's size, the stable state before it).
+        """
+        pb = self.problem
+        taken = ahead[1:]
+        positions.extend(i for i, _, _ in taken)
+        cycle["retraced"] += len(taken)
+        index, c, x = ahead[-1]
+        pb.control.target = c
+        pb.set_state(x)
+        self.probe.forget()  # the probe's last recorded state is not this one
+        device = pb.control.name
+        v = [self.records[s[0]]["cavity_volume"] - self.rest_volume for s in (ahead[0], ahead[-1])]
+        info(
+            self.comm,
+            f"  {device} unloading: on the loading's branch at state {ahead[0][0] + 1} "
+            f"(V - V0 = {v[0]:.4g} mm^3): its {len(taken)} states to state {index + 1} "
+            f"(V - V0 = {v[1]:.4g} mm^3) taken, not solved again",
+        )
+        if c != end:
+            self._count(device)  # this state's factorisation: the tangent of the next step
+        seed = [(ci, xi) for _, ci, xi in ahead[-3:-1]]
+        # The loading's spacing there, grown as after an easy step.
+        step = 1.5 * abs(ahead[-1][1] - ahead[-2][1])
+        return seed, step, ahead[-2][2]
 
     def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
         """The kick at a limit point: the shell moves on along the branch's tangent there.
@@ -646,6 +766,9 @@ class DeviceCycleRunner:
         n_events = len(self.events)
         cycle = {"loading_positions": [start], "unloading_positions": [], "jumps": []}
         cycle["message"] = ""
+        # The loading's stretches between snaps: [(record, control, state), ...] each, in
+        # the order traced (see _traced_ahead); and the unloading states taken from them.
+        cycle["stretches"], cycle["retraced"] = [], 0
         t0 = time.perf_counter()
         ok = self._leg(device, end, "loading", cycle, stop_volume)
         if ok:
@@ -693,6 +816,7 @@ class DeviceCycleRunner:
             work_out=w_out if ok else 0.0,
             complete=ok,
             message=cycle["message"],
+            retraced_states=cycle["retraced"],
         )
 
 

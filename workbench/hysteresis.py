@@ -64,6 +64,8 @@ class DeviceCycle:
     # and work_out, which it takes from the stored energies; None where not computed).
     work_in_trapezoid: float | None = None
     work_out_trapezoid: float | None = None
+    # Unloading states taken from the loading's trace of the same branch (device method).
+    retraced_states: int = 0
 
     @property
     def hysteresis_ratio(self) -> float:

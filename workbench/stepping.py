@@ -302,6 +302,7 @@ class PathFollower:
         path: PathResult | None = None,
         stop_when: Callable[[], bool] | None = None,
         first_step: float | None = None,
+        history: list[tuple[float, np.ndarray]] | None = None,
     ) -> PathResult:
         """Step the device's control parameter through ``targets`` (from the current state).
 
@@ -313,6 +314,9 @@ class PathFollower:
             stop_when: Checked after every converged step; True ends the path with status
                 ``"stopped_by_condition"``.
             first_step: Size of the first step (default: the largest, or the first spacing).
+            history: Equilibrium states (control, this rank's state array) of the same branch
+                before the current one, oldest first (e.g. taken from an earlier trace): the
+                predictor and the fold guard start from the last two of them.
         """
         pb, s = self.problem, self.settings
         control = pb.control
@@ -325,10 +329,13 @@ class PathFollower:
         step = min(max_step, float(spacing[0]) if len(spacing) else max_step)
         if first_step is not None:
             step = min(step, first_step)
-        history = [(c, pb.get_state())]
+        history = [*(history or [])[-2:], (c, pb.get_state())]
         slope, rate = self._tangent_and_rate()
-        slopes, rates = [slope], [rate]  # dx/dc and |dc/ds| at the states (None: not known)
+        # dx/dc and |dc/ds| at the states (None: not known)
+        slopes, rates = [None] * (len(history) - 1) + [slope], [None] * (len(history) - 1) + [rate]
         arcs = [0.0]  # arc length (mm, displacement travelled) of the states in history
+        for (_, x_a), (_, x_b) in zip(history[:-1], history[1:], strict=True):
+            arcs.append(arcs[-1] + pb.max_displacement_change(x_b, x_a))
         crossing = False  # the step that decides whether a predicted fold is there
         failed_at = None  # the control of the last failed step ahead (no equilibrium found)
         bar = progress(self.comm, len(targets), f"{control.name} control", self.show_progress)
