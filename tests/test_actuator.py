@@ -278,12 +278,12 @@ def test_the_unloading_takes_the_loadings_states_where_it_runs_back_along_its_br
 ):
     # cycle.retrace (default true): the unloading runs back from the top along the branch the
     # loading reached it on (to that branch's landing), and after the snap back it lands on
-    # the branch the loading left rest on; a step to the nearest loading state there tells
+    # the branch the loading left rest on; stepping to the nearest loading state there shows
     # (to 1e-6 mm) that it is the same branch, and the rest of the way is the loading's
     # states, not solved again. Measured on this dome: 79 -> 49 states (35 taken), the same
     # loading snap, the unloading's fold located within min_step (1.2e-3 mm^3) of the one
     # found by stepping (its pressure then to 4e-4: p ~ sqrt(V_fold - V) next to a fold),
-    # W_in equal, W_out to 3e-7.
+    # W_in equal, W_out to 3e-7, the trapezoidal W_out to 8e-4 (each way's own sampling).
     _, summary, ds = device_run
     scene = load_scene("studies/scenes/eccentric_dome.toml", [*DEVICE, "cycle.retrace=false"])
     assert run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False) == 0
@@ -292,18 +292,31 @@ def test_the_unloading_takes_the_loadings_states_where_it_runs_back_along_its_br
     assert solved["retraced_states"] == 0 and taken["retraced_states"] >= 20
     assert summary["steps"] <= stepped["steps"] - taken["retraced_states"] + 5
     assert len(taken["jumps"]) == len(solved["jumps"]) >= 2
-    largest = scene["loading"]["volume_change"] / scene["cycle"]["steps"]
+    # Each way locates a fold to 2 min_step of the control (min_step x the largest step).
+    located = 2 * scene["cycle"]["min_step"] * scene["loading"]["volume_change"]
+    located /= scene["cycle"]["steps"]
     for a, b in zip(taken["jumps"], solved["jumps"], strict=True):
         assert a["phase"] == b["phase"]
-        assert a["control"] == pytest.approx(b["control"], abs=scene["cycle"]["min_step"] * largest)
+        assert a["control"] == pytest.approx(b["control"], abs=located)
         assert a["from_pressure"] == pytest.approx(b["from_pressure"], rel=2e-3)
         assert a["to_pressure"] == pytest.approx(b["to_pressure"], rel=2e-3)
+    # W from the stored energies: the end states and the snaps' releases (1e-6); the
+    # trapezoidal rule also sees every unloading state: a state taken from another branch,
+    # skipped or out of order moves it by far more than its error (2e-3, as for W_in above).
     for key in ("W_in_mJ", "W_out_mJ"):
         assert taken[key] == pytest.approx(solved[key], rel=1e-6), key
-    # The states taken are the loading's own records: the unloading ends at the rest record.
+    assert taken["W_out_trapezoid_mJ"] == pytest.approx(solved["W_out_trapezoid_mJ"], rel=2e-3)
+    # Volume control: the unloading's volume never rises (a snap keeps it).
+    assert np.all(np.diff(ds["volume_unloading_volume"].values) <= 1e-9)
+    # The states taken are the loading's own records, in the loading's order reversed, each
+    # run contiguous (a run after a landing starts one state past the one stepped to); the
+    # unloading ends at the rest record.
     loading = ds["volume_loading_position"].values.astype(int)
     unloading = ds["volume_unloading_position"].values.astype(int)
-    assert len(np.intersect1d(loading, unloading)) >= taken["retraced_states"]
+    order = {int(p): k for k, p in enumerate(loading)}
+    runs = np.diff([order[int(p)] for p in unloading if int(p) in order])
+    assert np.all(runs < 0)
+    assert np.count_nonzero(runs == -1) >= taken["retraced_states"] - 2
     assert unloading[-1] == loading[0] == 0
 
 

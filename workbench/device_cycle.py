@@ -43,9 +43,9 @@ UNITS = {"volume": "mm^3", "pressure": "MPa", "gas": "mJ"}
 SWITCH_ENERGY = 1e-6
 # An unloading state this close (mm, max norm of the displacement) to a loading state at the
 # same control is on the loading's branch, whose states the unloading then takes over
-# (DeviceCycleRunner._traced_ahead). Two Newton solutions of one branch at one control agree to
-# the solver's tolerance (~1e-9 mm measured on the reference dome); other branches lie far
-# (the snaps' landings move the shell by 0.5-3 mm).
+# (DeviceCycleRunner._leg, _traced_ahead). Two Newton solutions of one branch at one control
+# agree to the solver's tolerance (7.7e-9 mm measured on the reference dome's shell); other
+# branches lie far (the snaps' landings move the shell by 0.5-3 mm).
 RETRACE_TOLERANCE = 1e-6
 
 
@@ -362,8 +362,10 @@ class DeviceCycleRunner:
         first_step = 0.1 * max_step
         x_before = None  # the stable state before x_stable (the secant at a limit point)
         seed = None  # states before the current one on its branch (after a retrace)
-        # Unloading: try the loading's stretches (until a state is not on them).
+        # Unloading: try the loading's stretches (until a state is not on them); a state not
+        # of the loading's is tested for being on one of its branches after a landing only.
         retrace = phase == "unloading" and s.retrace
+        landed = False
         while True:
             x_stable = pb.get_state()
             c_stable = float(control.target)
@@ -382,11 +384,13 @@ class DeviceCycleRunner:
                     if float(control.target) == end:  # (the stretch's own control value)
                         return True
                     continue
-                if ahead:  # a step to the first of them tells whether this is its branch
+                if ahead and landed:  # stepping to the first of them tells if it is its branch
                     confirm = ahead[0]
                     target = confirm[1]
+            landed = False
             recorded, reached = [], [False]
-            traced = [(index_stable, c_stable, x_stable)]  # the stretch this segment traces
+            # Loading: the stretch this segment traces (its start and stable states).
+            traced = [(index_stable, c_stable, x_stable)] if phase == "loading" else None
             lost = [False]  # the mirror symmetry (half model with a mirror follower)
 
             def unstable(rec=recorded, reached=reached, lost=lost, traced=traced) -> bool:
@@ -400,7 +404,8 @@ class DeviceCycleRunner:
                 rec.append(index)
                 x_before = x_stable
                 x_stable, c_stable, index_stable = pb.get_state(), float(control.target), index
-                traced.append((index, c_stable, x_stable))
+                if traced is not None:
+                    traced.append((index, c_stable, x_stable))
                 if stop_volume is not None and pb.cavity_volume() >= stop_volume:
                     reached[0] = True
                 return reached[0]
@@ -410,7 +415,7 @@ class DeviceCycleRunner:
                     [target], stop_when=unstable, first_step=first_step, history=seed
                 )
                 seed = None
-                if phase == "loading" and not self.on_full and len(traced) > 1:
+                if traced is not None and not self.on_full and len(traced) > 1:
                     cycle["stretches"].append(traced)
             positions.extend(recorded)
             if lost[0]:
@@ -428,7 +433,7 @@ class DeviceCycleRunner:
                         f"state {confirm[0] + 1} of the loading ({distance:.2g} mm from it)",
                     )
                     ahead = self._traced_ahead(cycle, confirm[0], confirm[1], end)
-                    if ahead:
+                    if ahead and ahead[0][0] == confirm[0]:
                         seed, first_step, x_before = self._take_traced(ahead, positions, cycle, end)
                         if float(control.target) == end:
                             return True
@@ -632,6 +637,7 @@ class DeviceCycleRunner:
                     f"{result.steps} pseudo-time steps)",
                 )
                 first_step = 0.1 * max_step
+                retrace = landed = phase == "unloading" and s.retrace  # a new branch
                 # Next to the bifurcation the new branch is stiff for Newton (its critical
                 # mode's stiffness is ~0): measured on the mirrored full reference dome, its
                 # steps need 6-8 fresh Jacobians, so the fail-fast limit is doubled on it
@@ -655,7 +661,7 @@ class DeviceCycleRunner:
                 f"{event['energy_released_mJ']:.3g} mJ released",
             )
             first_step = 0.1 * max_step  # the predictor starts afresh after a snap
-            retrace = phase == "unloading" and s.retrace
+            retrace = landed = phase == "unloading" and s.retrace
             if self.mirror is not None:
                 if self._hand_back_if_symmetric(device):
                     return self._leg(device, end, phase, cycle, stop_volume, max_step, snaps)
@@ -674,34 +680,36 @@ class DeviceCycleRunner:
         continuation in one direction of the control c) is one branch with one state per c.
         If the unloading's current state (record ``index``, at ``control``) is one of them,
         the unloading follows that branch back through the stretch's earlier states: those
-        are returned (the current one first). If it is not but ``control`` lies inside a
-        stretch's range, the stretch's states beyond it are returned: the first one is the
-        step that tells whether the state is on that branch. Only states up to ``end`` count.
-        [] if there is none.
+        are returned (the current one first; [] if there is none). If it is not but
+        ``control`` lies inside a stretch's range, the stretch's states beyond it are
+        returned: the first one is the state a step there must reach to show that the
+        current state is on that branch. Only states up to ``end`` count; [] if none.
         """
         direction = np.sign(end - control)
+        if direction == 0.0:
+            return []
         for stretch in cycle["stretches"]:
             backward = stretch[::-1]  # the unloading runs against the loading's direction
             if any(i == index for i, _, _ in stretch):
                 k = next(n for n, (i, _, _) in enumerate(backward) if i == index)
-                ahead = backward[k:]
-            else:
-                controls = [c for _, c, _ in stretch]
-                if not min(controls) < control < max(controls):
-                    continue
+                ahead = [s for s in backward[k:] if direction * (end - s[1]) >= 0.0]
+                return ahead if len(ahead) > 1 else []
+            controls = [c for _, c, _ in stretch]
+            if min(controls) < control < max(controls):
                 ahead = [s for s in backward if direction * (s[1] - control) > 0.0]
-            ahead = [s for s in ahead if direction * (end - s[1]) >= 0.0]
-            if len(ahead) > 1 or (ahead and ahead[0][0] != index):
-                return ahead
+                ahead = [s for s in ahead if direction * (end - s[1]) >= 0.0]
+                if ahead:
+                    return ahead
         return []
 
     def _take_traced(self, ahead: list, positions: list, cycle: dict, end: float) -> tuple:
         """Take the loading's states ``ahead`` (the first is the current one) as the leg's.
 
         No solve: they are the equilibria the unloading would find on that branch. The
-        problem is left at the last of them, short of the leg's ``end`` with the probe's
-        factorisation of it (its tangent for the next step). Returns (the predictor's seed:
-        the two states before it, the next step's size, the stable state before it).
+        problem is left at the last of them, with the probe's factorisation of it (its
+        tangent for the next step) unless that is the leg's ``end``. Returns (the
+        predictor's seed: the two states before it, the next step's size, the stable state
+        before it).
         """
         pb = self.problem
         taken = ahead[1:]
