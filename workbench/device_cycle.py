@@ -380,9 +380,10 @@ class DeviceCycleRunner:
             elif retrace and not self.on_full:
                 ahead = self._traced_ahead(cycle, index_stable, c_stable, end)
                 if ahead and ahead[0][0] == index_stable:  # the current state is traced
-                    seed, first_step, x_before = self._take_traced(ahead, positions, cycle, end)
+                    seed, x_before = self._take_traced(ahead, positions, cycle, end)
                     if float(control.target) == end:  # (the stretch's own control value)
                         return True
+                    first_step = 0.1 * max_step  # from a landing, as after the snap there
                     continue
                 if ahead and landed:  # stepping to the first of them tells if it is its branch
                     confirm = ahead[0]
@@ -434,9 +435,10 @@ class DeviceCycleRunner:
                     )
                     ahead = self._traced_ahead(cycle, confirm[0], confirm[1], end)
                     if ahead and ahead[0][0] == confirm[0]:
-                        seed, first_step, x_before = self._take_traced(ahead, positions, cycle, end)
+                        seed, x_before = self._take_traced(ahead, positions, cycle, end)
                         if float(control.target) == end:
                             return True
+                        first_step = 0.1 * max_step  # from a landing, as after the snap there
                 else:
                     retrace = False  # another branch: stepped (until the next snap)
                     info(
@@ -708,8 +710,11 @@ class DeviceCycleRunner:
         No solve: they are the equilibria the unloading would find on that branch. The
         problem is left at the last of them, with the probe's factorisation of it (its
         tangent for the next step) unless that is the leg's ``end``. Returns (the
-        predictor's seed: the two states before it, the next step's size, the stable state
-        before it).
+        predictor's seed: the two states before it; the stable state before it). The last
+        one is where a stretch starts, a landing of the loading's: the unloading goes on from
+        there into states the loading did not trace, so its next step starts small, as after
+        a snap (the loading's spacing there, 1.5x, once stepped over a fold of the branch
+        below the landing: a thin dome's map point missed a small unloading snap).
         """
         pb = self.problem
         taken = ahead[1:]
@@ -730,9 +735,7 @@ class DeviceCycleRunner:
         if c != end:
             self._count(device)  # this state's factorisation: the tangent of the next step
         seed = [(ci, xi) for _, ci, xi in ahead[-3:-1]]
-        # The loading's spacing there, grown as after an easy step.
-        step = 1.5 * abs(ahead[-1][1] - ahead[-2][1])
-        return seed, step, ahead[-2][2]
+        return seed, ahead[-2][2]
 
     def _secant_kick(self, x_fold: np.ndarray, x_before: np.ndarray) -> np.ndarray | None:
         """The kick at a limit point: the shell moves on along the branch's tangent there.
