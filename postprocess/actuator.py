@@ -7,7 +7,6 @@ primary device's cycle with the swept area. ``tilt.png``: tilt and flank strains
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
@@ -24,22 +23,23 @@ def _along(values, positions):
     return np.interp(positions, np.arange(len(values)), values)
 
 
-def _traced_path(ds, devices, *per_state) -> list[np.ndarray]:
-    """Per-state arrays in the order traced, broken (NaN) between two states no cycle joins.
+def _retrace_breaks(ds, devices: dict) -> list[int]:
+    """Records before which the traced path's line breaks (for ``np.insert``).
 
-    An unloading that takes the loading's states (``cycle.retrace``) goes on from the last
-    one it took, so the state recorded next is not that state's neighbour on the path.
+    An unloading that takes the loading's states (``cycle.retrace``, device method) goes on
+    from the last one it took, so the state recorded next is not that state's neighbour on
+    the path: the line breaks between two records that no cycle joins. Without a retrace
+    the records are the path in order (the path method's unstable stretches included).
     """
+    if not any(q.get("retraced_states") for q in devices.values()):
+        return []
     joined = set()
     for device in devices:
         for phase in ("loading", "unloading"):
-            key = f"{device}_{phase}_position"
-            if key in ds:
-                pos = np.round(ds[key].values).astype(int)
-                joined.update(zip(pos[:-1], pos[1:], strict=True))
-    n = len(per_state[0])
-    breaks = [i for i in range(1, n) if (i - 1, i) not in joined and (i, i - 1) not in joined]
-    return [np.insert(np.asarray(a, float), breaks, np.nan) for a in per_state]
+            pos = np.round(ds[f"{device}_{phase}_position"].values).astype(int)
+            joined.update(zip(pos[:-1], pos[1:], strict=True))
+    n = ds.sizes["step"]
+    return [i for i in range(1, n) if (i - 1, i) not in joined and (i, i - 1) not in joined]
 
 
 def plot_actuator(out: str | Path) -> list[Path]:
@@ -56,9 +56,12 @@ def plot_actuator(out: str | Path) -> list[Path]:
     paths = []
 
     fig, ax = plt.subplots(figsize=(7.0, 4.6))
-    path_v, path_p = _traced_path(ds, summary["devices"], dv, p)
-    along = functools.partial(_traced_path, ds, summary["devices"], dv)
-    ax.plot(path_v, path_p, "-", color="0.55", lw=1.2, label="equilibrium path (traced)")
+    breaks = _retrace_breaks(ds, summary["devices"])
+
+    def along(*per_state):  # the per-state arrays in record order, broken at ``breaks``
+        return [np.insert(np.asarray(a, float), breaks, np.nan) for a in per_state]
+
+    ax.plot(*along(dv, p), "-", color="0.55", lw=1.2, label="equilibrium path (traced)")
     ax.plot(dv, p, ".", color="0.55", ms=3)
     for device, q in summary["devices"].items():
         c = COLORS.get(device, "k")
@@ -142,16 +145,16 @@ def plot_actuator(out: str | Path) -> list[Path]:
         3 if compression else 2, 1, figsize=(6.4, 7.6 if compression else 5.6), sharex=True
     )
     a1, a2 = axes[:2]
-    a1.plot(*along(ds["tilt_deg"].values), "-o", ms=2)
+    a1.plot(*along(dv, ds["tilt_deg"].values), "-o", ms=2)
     a1.axhline(0, color="k", lw=0.5)
     a1.set_ylabel("tilt (deg)")
-    a2.plot(*along(ds["flank_strain_shallow"].values), "-", label="shallow flank (x < s/2)")
-    a2.plot(*along(ds["flank_strain_steep"].values), "-", label="steep flank (x > s/2)")
+    a2.plot(*along(dv, ds["flank_strain_shallow"].values), "-", label="shallow flank (x < s/2)")
+    a2.plot(*along(dv, ds["flank_strain_steep"].values), "-", label="steep flank (x > s/2)")
     a2.set_ylabel("mean equivalent strain")
     a2.legend(fontsize=7)
     if compression:
         a3 = axes[2]
-        a3.plot(*along(ds["min_principal_stretch"].values), "-o", ms=2, label="shell, smallest")
+        a3.plot(*along(dv, ds["min_principal_stretch"].values), "-o", ms=2, label="shell, smallest")
         a3.axhline(
             compression["crease_stretch"],
             color="r",
