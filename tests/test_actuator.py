@@ -236,6 +236,16 @@ def test_volume_control_loop_equals_the_energy_the_snaps_release(device_run):
     assert abs(loop - released) < 1e-3 * q["W_in_mJ"]
     assert abs(q["W_in_mJ"] - q["W_out_mJ"] - released) < 1e-8 * q["W_in_mJ"]
     assert q["W_in_mJ"] == pytest.approx(q["W_in_trapezoid_mJ"], rel=2e-3)
+    # Every snap releases energy (a landing above its fold under the device is not reached by
+    # a snap: flowed again from the fold), and the reported thresholds are those of each
+    # leg's snap that releases the most.
+    landed = [e for e in summary["snap_events"] if e["landed"] and e["device"] == "volume"]
+    assert all(e["energy_released_mJ"] > 0 for e in landed)
+    for phase, key in (("loading", "snap_through"), ("unloading", "snap_back")):
+        main = max(
+            (e for e in landed if e["phase"] == phase), key=lambda e: e["energy_released_mJ"]
+        )
+        assert q[f"{key}_pressure_mbar"] == pytest.approx(main["pressure"] / 1e-4, rel=1e-12)
 
 
 def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(device_run, tmp_path):

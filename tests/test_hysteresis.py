@@ -87,6 +87,55 @@ def test_gas_control_interpolates_between_volume_and_pressure_control():
     assert m1 == pytest.approx(m0, rel=1e-9)
 
 
+def test_each_jump_releases_the_lobe_between_the_path_and_the_jump():
+    # E = W_jump - int p dV along the path from the jump's start to its landing: the lobe
+    # between the path and the jump, 27/4 for every jump of the S-curve under pressure control
+    # (int_{-1}^{2} (5 - p) dV) and of the folded curve under volume control (int (p - 1) dq
+    # terms of the same cubic). Gas control with a huge dead volume is pressure control; its
+    # unloading work is the pressure device's too (it used the unloading walk's control, -m,
+    # as the gas amount until session 21: W_out 0.447 against 6.446). Tolerance 1e-4 relative:
+    # the trapezoidal rule on 4001 points (measured 3e-7).
+    v, p = s_curve()
+    q = np.linspace(-2.2, 2.2, 4001)
+    pressure = device_cycle(v, p, "pressure")
+    gas = device_cycle(v + 3.0, p, "gas", dead_volume=1e6, p_atm=0.0)
+    volume = device_cycle(q**3 - 3 * q, 3.0 - q, "volume")
+    for cycle in (pressure, gas, volume):
+        assert len(cycle.jumps) == 2
+        for jump in cycle.jumps:
+            assert jump.energy_released == pytest.approx(6.75, rel=1e-4)
+    assert gas.work_in == pytest.approx(pressure.work_in, rel=1e-4)
+    assert gas.work_out == pytest.approx(pressure.work_out, rel=1e-4)
+    # The loop is the energy the jumps release (dU = p dV along the path).
+    for cycle in (pressure, volume):
+        released = sum(j.energy_released for j in cycle.jumps)
+        assert cycle.work_in - cycle.work_out == pytest.approx(released, rel=1e-4)
+
+
+def test_the_main_jump_is_the_one_that_releases_the_most_energy():
+    # Volume control on two folds in a row: the folded cubic (V = q^3 - 3q, p = 3 - q, a
+    # pressure drop of 3 across its jump, E = 27/4), then the same fold shrunk 100x in V and
+    # stretched 3x in p (a drop of 9, E = 27/4 x 0.03). The snap-through pressure is the
+    # first's (p = 4 where it starts, V = 2), not that of the larger pressure change.
+    q = np.linspace(-2.2, 2.2, 4001)
+    v1, p1 = q**3 - 3 * q, 3.0 - q
+    v2 = v1[-1] + 1.0 + 0.01 * (v1 - v1[0])
+    p2 = p1[-1] + 3.0 * (p1 - p1[0])
+    link = np.linspace(0.0, 1.0, 101)[1:-1]  # a straight stable stretch between them
+    v = np.concatenate([v1, v1[-1] + link, v2])
+    p = np.concatenate([p1, np.full_like(link, p1[-1]), p2])
+    cycle = device_cycle(v, p, "volume")
+    loading = [j for j in cycle.jumps if j.phase == "loading"]
+    assert len(loading) == 2
+    big, small = loading
+    assert big.to_pressure - big.from_pressure == pytest.approx(-3.0, abs=1e-3)
+    assert small.to_pressure - small.from_pressure == pytest.approx(-9.0, abs=1e-3)
+    assert big.energy_released == pytest.approx(6.75, rel=1e-4)
+    assert small.energy_released == pytest.approx(6.75 * 0.03, rel=1e-3)
+    assert cycle.main_jump("loading") is big
+    assert cycle.snap_through_pressure == pytest.approx(4.0, abs=2e-3)
+
+
 def test_walk_positions_reproduce_the_device_paths():
     from workbench.hysteresis import along_path
 

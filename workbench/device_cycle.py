@@ -565,19 +565,52 @@ class DeviceCycleRunner:
                     )
                 return None
 
-            c_start = float(control.target)  # where the flow starts
-            result = relax(
-                pb,
-                self.term,
-                s.relaxation,
-                device,
-                is_stable=lambda: self._stable_now(device),
-                energy=lambda: device_energy(pb, device, self.dead_volume, self.p_atm),
-                kick=kick,
-                abort=runaway,
-                escape=lambda amplitude: self.unstable_mode(device, amplitude),
-                release=None if c_relax is None else lambda c=c_snap: setattr(control, "target", c),
-            )
+            u_from = self.records[index_stable]["strain_energy"]
+            m = (origin[1] + self.p_atm) * (origin[0] + self.dead_volume)  # gas amount
+            x_from, flows, steps, jacobians, wall = pb.get_state(), 0, 0, 0, 0.0
+            while True:
+                c_start = float(control.target)  # where the flow starts
+                result = relax(
+                    pb,
+                    self.term,
+                    s.relaxation,
+                    device,
+                    is_stable=lambda: self._stable_now(device),
+                    energy=lambda: device_energy(pb, device, self.dead_volume, self.p_atm),
+                    kick=kick,
+                    abort=runaway,
+                    escape=lambda amplitude: self.unstable_mode(device, amplitude),
+                    release=(
+                        None if c_relax is None else lambda c=c_snap: setattr(control, "target", c)
+                    ),
+                )
+                flows, steps = flows + 1, steps + result.steps
+                jacobians, wall = jacobians + result.jacobians, wall + result.wall_time
+                if not result.landed:
+                    break
+                v_to, p_to = pb.cavity_volume(), pb.cavity_pressure()
+                # Released = U_from - U_to + the device's work across the jump (the loop's share).
+                across = (
+                    jump_work(
+                        device, origin[0], origin[1], v_to, p_to, m, self.dead_volume, self.p_atm
+                    )
+                    if device != "volume"
+                    else 0.5 * (origin[1] + p_to) * (v_to - origin[0])
+                )
+                released = u_from - pb.strain_energy() + across
+                if c_relax is None or released >= -SWITCH_ENERGY * abs(u_from):
+                    break
+                # The device's energy rose across the snap: no flow from the fold at the snap's
+                # own setting reaches this state (the flow started past it, where the branch it
+                # left is gone, and was carried into another basin). Again, from the fold.
+                info(
+                    self.comm,
+                    f"    the landing is {-released:.3g} mJ above the fold under the device: "
+                    "not a state the snap can reach; the flow again from the fold, at the "
+                    "snap's own setting",
+                )
+                pb.set_state(x_from)
+                control.target, c_relax = c_snap, None
             event = {
                 "device": device,
                 "phase": phase,
@@ -586,14 +619,15 @@ class DeviceCycleRunner:
                 # False: the stop was not at a predicted limit point (see PathResult)
                 "fold_predicted": path.fold_predicted if kind == "limit point" else None,
                 "control": c_snap,
-                # where the flow started (past c_snap: snap.fold_overshoot)
+                # where the (last) flow started (past c_snap: snap.fold_overshoot)
                 "relaxed_at": c_start,
                 "volume": origin[0],
                 "pressure": origin[1],
                 "landed": result.landed,
-                "relaxation_steps": result.steps,
-                "relaxation_jacobians": result.jacobians,
-                "relaxation_wall_time_s": result.wall_time,
+                "relaxation_flows": flows,
+                "relaxation_steps": steps,
+                "relaxation_jacobians": jacobians,
+                "relaxation_wall_time_s": wall,
                 "travel_mm": result.travel,
             }
             if not result.landed:
@@ -607,17 +641,6 @@ class DeviceCycleRunner:
                 return False
             index = self._record_here(device, wall=time.perf_counter() - t0)
             positions.append(index)
-            v_to, p_to = pb.cavity_volume(), pb.cavity_pressure()
-            # Released = U_from - U_to + the device's work across the jump (the loop's share).
-            u_from = self.records[index_stable]["strain_energy"]
-            u_to = self.records[index]["strain_energy"]
-            m = (origin[1] + self.p_atm) * (origin[0] + self.dead_volume)
-            across = (
-                jump_work(device, origin[0], origin[1], v_to, p_to, m, self.dead_volume, self.p_atm)
-                if device != "volume"
-                else 0.5 * (origin[1] + p_to) * (v_to - origin[0])
-            )
-            released = u_from - u_to + across
             event.update(
                 to_volume=v_to,
                 to_pressure=p_to,
@@ -636,7 +659,7 @@ class DeviceCycleRunner:
                     f"{UNITS[device]} (V - V0 = {v_to - self.rest_volume:.4g} mm^3, "
                     f"p = {p_to / MBAR:.3f} mbar): the cycle follows the branch that leaves it "
                     f"({released:.3g} mJ released, {result.travel:.3g} mm travelled, "
-                    f"{result.steps} pseudo-time steps)",
+                    f"{steps} pseudo-time steps)",
                 )
                 first_step = 0.1 * max_step
                 retrace = landed = phase == "unloading" and s.retrace  # a new branch
@@ -649,7 +672,7 @@ class DeviceCycleRunner:
             self._restore_budget()
             self.events.append(event)
             cycle["jumps"].append(
-                Jump(phase, c_snap, origin[0], origin[1], v_to, p_to, index_stable, index)
+                Jump(phase, c_snap, origin[0], origin[1], v_to, p_to, index_stable, index, released)
             )
             if stop_volume is not None and v_to >= stop_volume:
                 return True  # the snap carried the cavity past the end volume
@@ -658,8 +681,8 @@ class DeviceCycleRunner:
                 f"  {device} {phase}: snap at a {kind} ({device} = {c_snap:.6g} "
                 f"{UNITS[device]}): V - V0 {origin[0] - self.rest_volume:.4g} -> "
                 f"{v_to - self.rest_volume:.4g} mm^3, p {origin[1] / MBAR:.3f} -> "
-                f"{p_to / MBAR:.3f} mbar; {result.steps} pseudo-time steps, "
-                f"{result.jacobians} LUs, {result.wall_time:.1f} s, "
+                f"{p_to / MBAR:.3f} mbar; {steps} pseudo-time steps, "
+                f"{jacobians} LUs, {wall:.1f} s, "
                 f"{event['energy_released_mJ']:.3g} mJ released",
             )
             first_step = 0.1 * max_step  # the predictor starts afresh after a snap

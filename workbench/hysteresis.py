@@ -14,6 +14,13 @@ Unloading walks backward from the end while c falls. The work W = \int p dV is s
 device's path: along the equilibrium path by the trapezoidal rule, across a jump along the device's
 own law (pressure: p dV at constant p; volume: 0; gas: the isothermal expansion
 m ln((V2 + V_d)/(V1 + V_d)) - p_atm (V2 - V1)). H = (W_in - W_out) / W_in, the paper's ratio.
+
+A jump releases E = W_jump - (U_to - U_from) (mJ), the device's work across it less the change of
+the stored energy, which along an equilibrium path is dU = p dV: E = W_jump - \int p dV along the
+path from the jump's start to its landing (through the unstable part). E is the loop's share of
+the jump (the lobe between the path and the jump) and what the snap turns into motion. The
+snap-through and snap-back pressures are those of each phase's main jump: the one that releases
+the most energy (the dome's inversion, not a bump of a few um that changes p a lot).
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ class Jump:
     to_pressure: float | None
     path_position: float  # index along the traced path where the jump starts
     landing_position: float | None = None  # fractional index of the landing point
+    energy_released: float | None = None  # mJ (module docstring); None if it did not land
 
     @property
     def volume_change(self) -> float:
@@ -72,22 +80,15 @@ class DeviceCycle:
         return (self.work_in - self.work_out) / self.work_in if self.work_in > 0 else 0.0
 
     def main_jump(self, phase: str) -> Jump | None:
-        """The jump of a phase that changes the state most (the snap, not a bump).
+        """The jump of a phase that releases the most energy (the snap, not a bump).
 
-        Pressure and gas control: the largest volume change; volume control (every jump keeps
-        V): the largest pressure change.
+        Where no jump of the phase landed, its first one (the snap the cycle stopped at).
         """
         jumps = [j for j in self.jumps if j.phase == phase]
-        if not jumps:
-            return None
-        if self.device == "volume":
-            return max(
-                jumps,
-                key=lambda j: (
-                    0.0 if j.to_pressure is None else abs(j.to_pressure - j.from_pressure)
-                ),
-            )
-        return max(jumps, key=lambda j: abs(j.volume_change))
+        landed = [j for j in jumps if j.energy_released is not None]
+        if landed:
+            return max(landed, key=lambda j: j.energy_released)
+        return jumps[0] if jumps else None
 
     @property
     def snap_through_pressure(self) -> float | None:
@@ -134,6 +135,9 @@ def jump_work(device, v1, p1, v2, p2, m, dead_volume, p_atm) -> float:
 def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
     """Walk forward along arrays (already reversed for unloading) while c rises."""
     vs, ps, pos = [volume[0]], [pressure[0]], [0.0]
+    # U_i - U_0 along the path (dU = p dV, trapezoidal), for the energy each jump releases
+    dU = 0.5 * (pressure[1:] + pressure[:-1]) * np.diff(volume)
+    stored = np.concatenate(([0.0], np.cumsum(dU)))
     jumps: list[Jump] = []
     work = 0.0
     i, n = 0, len(c)
@@ -156,12 +160,27 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
         t = (c_star - c[j]) / (c[j + 1] - c[j])
         v_to = volume[j] + t * (volume[j + 1] - volume[j])
         p_to = pressure[j] + t * (pressure[j + 1] - pressure[j])
+        # U at the landing: along the path to it (the path's own pressure there: p_to is
+        # replaced by the jump's for pressure control below)
+        u_to = stored[j] + 0.5 * (pressure[j] + p_to) * (v_to - volume[j])
         if device == "pressure":
             p_to = pressure[i]  # a pressure jump keeps p (c_star is -p when unloading)
+        m = (pressure[i] + p_atm) * (volume[i] + dead_volume)  # gas: c_star is -m unloading
+        across = jump_work(device, volume[i], pressure[i], v_to, p_to, m, dead_volume, p_atm)
         jumps.append(
-            Jump(phase, float(c_star), volume[i], pressure[i], float(v_to), float(p_to), i, j + t)
+            Jump(
+                phase,
+                float(c_star),
+                volume[i],
+                pressure[i],
+                float(v_to),
+                float(p_to),
+                i,
+                j + t,
+                float(across - (u_to - stored[i])),
+            )  # fmt: skip
         )
-        work += jump_work(device, volume[i], pressure[i], v_to, p_to, c_star, dead_volume, p_atm)
+        work += across
         vs.append(v_to)
         ps.append(p_to)
         pos.append(j + t)
