@@ -132,6 +132,13 @@ def check_range(
     return v
 
 
+def check_bool(name: str, value: Any) -> bool:
+    """Check that ``value`` is true or false (not 0/1 or a string), else raise a SettingsError."""
+    if not isinstance(value, bool):
+        raise SettingsError(f"{name} must be true or false, got {value!r}")
+    return value
+
+
 def check_choice(name: str, value: Any, choices: list[Any] | tuple[Any, ...]) -> Any:
     """Check that ``value`` is one of ``choices``, else raise a SettingsError naming them."""
     if value not in choices:

@@ -29,7 +29,7 @@ import numpy as np
 from workbench import MBAR
 from workbench.branching import critical_mode
 from workbench.cavity import GasControl, PressureControl, VolumeControl
-from workbench.config import SettingsError, check_keys, check_range
+from workbench.config import check_bool, check_keys, check_range
 from workbench.hysteresis import DeviceCycle, Jump, jump_work
 from workbench.log import info
 from workbench.relaxation import RelaxationSettings, device_energy, relax
@@ -101,9 +101,7 @@ class CycleSettings:
             cycle,
             ["steps", "min_step", "bisections", "max_snaps", "fold_approach", "retrace"],
         )
-        retrace = cycle.get("retrace", True)
-        if not isinstance(retrace, bool):
-            raise SettingsError(f"cycle.retrace must be true or false, got {retrace!r}")
+        retrace = check_bool("cycle.retrace", cycle.get("retrace", True))
         return cls(
             steps=int(check_range("cycle.steps", cycle.get("steps", 24), 1, 10000)),
             min_step=check_range(

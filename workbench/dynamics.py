@@ -85,7 +85,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from workbench import MBAR
-from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.config import SettingsError, check_bool, check_choice, check_keys, check_range
 from workbench.log import info, progress
 
 DYNAMICS_KEYS = (
@@ -171,8 +171,7 @@ class DynamicSettings:
 
     def __post_init__(self):
         n = "dynamics"
-        if not isinstance(self.enabled, bool):
-            raise SettingsError(f"{n}.enabled must be true or false, got {self.enabled!r}")
+        check_bool(f"{n}.enabled", self.enabled)
         if self.density is not None:
             check_range(f"{n}.density", self.density, 0.0, 1.0, low_open=True)
         check_range(f"{n}.rayleigh_alpha", self.rayleigh_alpha, 0.0, 1e6)
