@@ -227,3 +227,49 @@ def test_probe_tangent_is_the_path_derivative(comm):
     assert probe.tangent("pressure") is None
     del options[f"{probe.prefix}mat_mumps_icntl_23"]
     probe.destroy()
+
+
+def test_the_step_energy_check_tells_a_jump_between_branches_from_a_step_along_one():
+    # PathFollower._energy_mismatch (the device cycle's steps): along one equilibrium branch
+    # U_1 - U_0 = int p dV, which the trapezoidal rule gives to O(dV^3 p''); a step that ends
+    # on another branch changes U by the energy a jump between them would release as well.
+    # Measured (session 21, the reference dome on 2 ranks, before the check): a step of
+    # -0.0092 mm^3 at the snap-back fold converged from 8.748 onto 10.670 mbar, U -7.28e-3 mJ
+    # against the trapezoid's -8.9e-6 mJ, and the cycle went on without the snap (H 12.5
+    # instead of 15.2 %). Not flagged: a linear branch (the trapezoid exact) and a step of
+    # 0.7 of the way to a fold, p = p_f - b sqrt(V_f - V) (the fold guard's largest; the
+    # trapezoid off by 0.24 % of int p dV there).
+    from types import SimpleNamespace
+
+    now = {}
+    stub = SimpleNamespace(
+        comm=MPI.COMM_SELF,
+        cavity_volume=lambda: now["v"],
+        cavity_pressure=lambda: now["p"],
+        strain_energy=lambda: now["u"],
+    )
+    follower = PathFollower(stub, show_progress=False)
+
+    def step(before, after):
+        now.update(zip("vpu", after, strict=True))
+        return follower._energy_mismatch(before)
+
+    u_landed = 0.0832033
+    jump = step((282.4868, 8.748e-4, u_landed + 7.28e-3), (282.4776, 1.0670e-3, u_landed))
+    assert jump is not None
+    assert jump[0] == pytest.approx(-7.28e-3, rel=1e-9)
+    assert jump[1] == pytest.approx(-8.93e-6, rel=1e-3)
+    k, v_rest = 2e-4, 165.0  # linear branch p = k (V - V_rest), U = k (V - V_rest)^2 / 2
+    branch = [(v, k * (v - v_rest), 0.5 * k * (v - v_rest) ** 2) for v in (200.0, 240.0)]
+    assert step(*branch) is None
+    p_f, b, v_f, d = 1e-3, 1e-4, 300.0, 1.0  # towards a fold at V_f from V_f - d
+
+    def near_fold(v):
+        # U relative to V_f - d: int p dV = p_f (V - V0) + (2/3) b ((V_f - V)^1.5 - d^1.5)
+        return (
+            v,
+            p_f - b * math.sqrt(v_f - v),
+            p_f * (v - v_f + d) + (2 / 3) * b * ((v_f - v) ** 1.5 - d**1.5),
+        )
+
+    assert step(near_fold(v_f - d), near_fold(v_f - 0.3 * d)) is None

@@ -256,6 +256,28 @@ class PathFollower:
         slope = self.tangent()
         return slope, None if slope is None else 1.0 / self.problem.max_displacement(slope)
 
+    def _balance(self) -> tuple[float, float, float]:
+        """Cavity volume (mm^3), pressure (MPa) and stored energy (mJ) of the current state."""
+        pb = self.problem
+        return pb.cavity_volume(), pb.cavity_pressure(), pb.strain_energy()
+
+    def _energy_mismatch(self, balance) -> tuple[float, float] | None:
+        """(U change, trapezoidal int p dV) of the step from ``balance`` if they disagree.
+
+        Along one equilibrium branch dU = p dV, so U_1 - U_0 equals the trapezoidal rule's
+        0.5 (p_0 + p_1)(V_1 - V_0) up to its error, O(dV^3 p''), a small fraction of either;
+        a step that ends on another branch changes U by the energy a jump between them would
+        release as well. Disagreement: more than half the larger of the two (and more than
+        1e-6 of U, round-off).
+        """
+        v0, p0, u0 = balance
+        v1, p1, u1 = self._balance()
+        du, trapezoid = u1 - u0, 0.5 * (p0 + p1) * (v1 - v0)
+        mismatch = abs(du - trapezoid)
+        if mismatch > max(0.5 * max(abs(du), abs(trapezoid)), 1e-6 * abs(u1), 1e-15):
+            return du, trapezoid
+        return None
+
     @staticmethod
     def _fold_ahead(arcs, history, rates) -> FoldEstimate | None:
         """The device's limit point ahead: from the last two rates, else three states."""
@@ -330,6 +352,7 @@ class PathFollower:
         if first_step is not None:
             step = min(step, first_step)
         history = [*(history or [])[-2:], (c, pb.get_state())]
+        balance = self._balance() if s.jump_guard is not None else None
         slope, rate = self._tangent_and_rate()
         # dx/dc and |dc/ds| at the states (None: not known)
         slopes, rates = [None] * (len(history) - 1) + [slope], [None] * (len(history) - 1) + [rate]
@@ -404,6 +427,17 @@ class PathFollower:
                             f"{dp_corrected:.3g} MPa from the prediction (predictor: "
                             f"{predicted:.3g} mm, {abs(p_guess - p_prev):.3g} MPa)"
                         )
+                if ok and balance is not None and (missing := self._energy_mismatch(balance)):
+                    # A predictor aimed past a fold can make Newton converge on the far
+                    # branch with a correction the guard above takes for curvature
+                    # (measured: 0.47 mm, 8.7 -> 10.7 mbar at the reference dome's
+                    # snap-back fold); the stored energy tells: along one branch
+                    # dU = p dV, across a jump U changes by the energy the jump releases.
+                    ok = False
+                    result.reason = (
+                        f"jumped: the stored energy changed by {missing[0]:.3g} mJ, "
+                        f"int p dV over the step (trapezoidal) is {missing[1]:.3g} mJ"
+                    )
                 if ok:
                     c += dc
                     if failed_at is not None and direction * (failed_at - c) <= 0.0:
@@ -412,6 +446,7 @@ class PathFollower:
                     travelled = pb.max_displacement_change(x_new, history[-1][1])
                     arcs = [*arcs[-2:], arcs[-1] + travelled]
                     history = [*history[-2:], (c, x_new)]
+                    balance = self._balance() if s.jump_guard is not None else None
                     crossing = False
                     self._record(path, control, result.iterations, wall, c == target, corrected)
                     slope, rate = self._tangent_and_rate()
@@ -441,6 +476,7 @@ class PathFollower:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
                     history, arcs, slopes, rates = [(c, pb.get_state())], [0.0], [None], [None]
+                    balance = self._balance() if s.jump_guard is not None else None
                     step = min_step * 10
                     continue
                 path.status = "stopped"
