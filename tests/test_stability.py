@@ -239,21 +239,7 @@ def test_the_step_energy_check_tells_a_jump_between_branches_from_a_step_along_o
     # instead of 15.2 %). Not flagged: a linear branch (the trapezoid exact) and a step of
     # 0.7 of the way to a fold, p = p_f - b sqrt(V_f - V) (the fold guard's largest; the
     # trapezoid off by 0.24 % of int p dV there).
-    from types import SimpleNamespace
-
-    now = {}
-    stub = SimpleNamespace(
-        comm=MPI.COMM_SELF,
-        cavity_volume=lambda: now["v"],
-        cavity_pressure=lambda: now["p"],
-        strain_energy=lambda: now["u"],
-    )
-    follower = PathFollower(stub, show_progress=False)
-
-    def step(before, after):
-        now.update(zip("vpu", after, strict=True))
-        return follower._energy_mismatch(before)
-
+    step = PathFollower._energy_mismatch  # (V, p, U) before and after the step
     u_landed = 0.0832033
     jump = step((282.4868, 8.748e-4, u_landed + 7.28e-3), (282.4776, 1.0670e-3, u_landed))
     assert jump is not None

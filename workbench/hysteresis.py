@@ -178,7 +178,7 @@ def _walk(volume, pressure, c, device, dead_volume, p_atm, phase):
                 i,
                 j + t,
                 float(across - (u_to - stored[i])),
-            )  # fmt: skip
+            )
         )
         work += across
         vs.append(v_to)

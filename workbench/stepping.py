@@ -256,13 +256,19 @@ class PathFollower:
         slope = self.tangent()
         return slope, None if slope is None else 1.0 / self.problem.max_displacement(slope)
 
-    def _balance(self) -> tuple[float, float, float]:
-        """Cavity volume (mm^3), pressure (MPa) and stored energy (mJ) of the current state."""
+    def _balance(self) -> tuple[float, float, float] | None:
+        """Cavity volume (mm^3), pressure (MPa) and stored energy (mJ) of the current state.
+
+        None without a jump guard (the energy check goes with it).
+        """
+        if self.settings.jump_guard is None:
+            return None
         pb = self.problem
         return pb.cavity_volume(), pb.cavity_pressure(), pb.strain_energy()
 
-    def _energy_mismatch(self, balance) -> tuple[float, float] | None:
-        """(U change, trapezoidal int p dV) of the step from ``balance`` if they disagree.
+    @staticmethod
+    def _energy_mismatch(before, after) -> tuple[float, float] | None:
+        """(U change, trapezoidal int p dV) of a step between two balances if they disagree.
 
         Along one equilibrium branch dU = p dV, so U_1 - U_0 equals the trapezoidal rule's
         0.5 (p_0 + p_1)(V_1 - V_0) up to its error, O(dV^3 p''), a small fraction of either;
@@ -270,8 +276,7 @@ class PathFollower:
         release as well. Disagreement: more than half the larger of the two (and more than
         1e-6 of U, round-off).
         """
-        v0, p0, u0 = balance
-        v1, p1, u1 = self._balance()
+        (v0, p0, u0), (v1, p1, u1) = before, after
         du, trapezoid = u1 - u0, 0.5 * (p0 + p1) * (v1 - v0)
         mismatch = abs(du - trapezoid)
         if mismatch > max(0.5 * max(abs(du), abs(trapezoid)), 1e-6 * abs(u1), 1e-15):
@@ -352,7 +357,7 @@ class PathFollower:
         if first_step is not None:
             step = min(step, first_step)
         history = [*(history or [])[-2:], (c, pb.get_state())]
-        balance = self._balance() if s.jump_guard is not None else None
+        balance = self._balance()
         slope, rate = self._tangent_and_rate()
         # dx/dc and |dc/ds| at the states (None: not known)
         slopes, rates = [None] * (len(history) - 1) + [slope], [None] * (len(history) - 1) + [rate]
@@ -427,7 +432,8 @@ class PathFollower:
                             f"{dp_corrected:.3g} MPa from the prediction (predictor: "
                             f"{predicted:.3g} mm, {abs(p_guess - p_prev):.3g} MPa)"
                         )
-                if ok and balance is not None and (missing := self._energy_mismatch(balance)):
+                after = self._balance() if ok else None  # once per converged step
+                if after is not None and (missing := self._energy_mismatch(balance, after)):
                     # A predictor aimed past a fold can make Newton converge on the far
                     # branch with a correction the guard above takes for curvature
                     # (measured: 0.47 mm, 8.7 -> 10.7 mbar at the reference dome's
@@ -446,7 +452,7 @@ class PathFollower:
                     travelled = pb.max_displacement_change(x_new, history[-1][1])
                     arcs = [*arcs[-2:], arcs[-1] + travelled]
                     history = [*history[-2:], (c, x_new)]
-                    balance = self._balance() if s.jump_guard is not None else None
+                    balance = after
                     crossing = False
                     self._record(path, control, result.iterations, wall, c == target, corrected)
                     slope, rate = self._tangent_and_rate()
@@ -476,7 +482,7 @@ class PathFollower:
                     self._bridge_gas_jump(path, control, c + dc)
                     c = float(control.target)
                     history, arcs, slopes, rates = [(c, pb.get_state())], [0.0], [None], [None]
-                    balance = self._balance() if s.jump_guard is not None else None
+                    balance = self._balance()
                     step = min_step * 10
                     continue
                 path.status = "stopped"
