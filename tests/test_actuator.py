@@ -283,6 +283,54 @@ def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(devi
     assert all(e["relaxed_at"] == e["control"] for e in at_fold["snap_events"])
 
 
+def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the_fold(
+    device_run, tmp_path, monkeypatch
+):
+    # A flow started past its fold (snap.fold_overshoot) can be carried into a basin that the
+    # snap's own setting does not lead to; its "landing" then holds more of the device's
+    # energy than the fold did (E = U_from - U_to + the device's work across < 0), which no
+    # snap can reach. Forced here: the first flow of each limit-point snap (the one given a
+    # release) "lands" on its start with the displacement scaled by 1.5 (measured: E = -0.013
+    # and -0.009 mJ, against the 2e-5 and 1e-5 mJ the two real snaps release). The runner must
+    # discard it and flow again from the fold at the snap's own setting: that flow is the one
+    # of fold_overshoot = 0 (20 LUs for the loading snap, as there), which the test above shows
+    # lands where the default run does (to 2.2e-9), so the jumps and W agree with the default
+    # run to 1e-6 (the landings' Newton tolerance), and each snap records two flows.
+    import workbench.device_cycle as device_cycle
+    from workbench.relaxation import RelaxResult
+
+    relax = device_cycle.relax
+    uphill = []
+
+    def first_flow_lands_uphill(problem, *args, release=None, **kwargs):
+        if release is None:
+            return relax(problem, *args, release=release, **kwargs)
+        x = problem.get_state()
+        x[: problem.system.n_owned] *= 1.5
+        problem.set_state(x)
+        uphill.append(problem.strain_energy())
+        return RelaxResult(True, 1, 0, 0.0, travel=problem.max_displacement(x) / 3.0)
+
+    monkeypatch.setattr(device_cycle, "relax", first_flow_lands_uphill)
+    _, summary, _ = device_run
+    scene = load_scene("studies/scenes/eccentric_dome.toml", DEVICE)
+    assert run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False) == 0
+    retried = json.loads((tmp_path / "summary.json").read_text())
+    folds = [e for e in retried["snap_events"] if e["type"] == "limit point"]
+    assert len(folds) >= 2 and len(uphill) == len(folds)
+    for event in folds:
+        assert event["landed"] and event["relaxation_flows"] == 2
+        assert event["relaxed_at"] == event["control"]  # the second flow at the snap's setting
+        assert event["energy_released_mJ"] > 0
+    default, again = summary["devices"]["volume"], retried["devices"]["volume"]
+    assert len(default["jumps"]) == len(again["jumps"])
+    for a, b in zip(default["jumps"], again["jumps"], strict=True):
+        for key in ("control", "from_volume", "from_pressure", "to_volume", "to_pressure"):
+            assert a[key] == pytest.approx(b[key], rel=1e-6), key
+    for key in ("W_in_mJ", "W_out_mJ"):
+        assert default[key] == pytest.approx(again[key], rel=1e-6), key
+
+
 def test_the_unloading_takes_the_loadings_states_where_it_runs_back_along_its_branch(
     device_run, tmp_path
 ):
