@@ -84,7 +84,8 @@ class RelaxationSettings:
         metric: ``"stiffness"``, ``"elastic"`` or ``"mass"``: the flow's metric
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
-            only the landing is solved to the scene's tolerances).
+            only the landing is solved to the scene's tolerances). 1e-3 (1e-6 until session
+            23): the same landings, 12-22 % fewer Newton iterations (README "Speed").
         momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
             (backward Euler of a damped second-order flow; 0: the plain gradient flow). The
             motion carries the state through the flat energy of a fold's neighbourhood.
@@ -99,7 +100,7 @@ class RelaxationSettings:
     fold_kick: float = 0.1
     fold_overshoot: float = 0.1
     momentum: float = 0.8
-    step_rtol: float = 1e-6
+    step_rtol: float = 1e-3
     metric: str = "stiffness"
 
     @classmethod
@@ -136,7 +137,7 @@ class RelaxationSettings:
                 f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
             ),
             step_rtol=check_range(
-                f"{name}.step_rtol", d.get("step_rtol", 1e-6), 0.0, 0.1, low_open=True
+                f"{name}.step_rtol", d.get("step_rtol", 1e-3), 0.0, 0.1, low_open=True
             ),
             metric=check_choice(f"{name}.metric", d.get("metric", "stiffness"), METRICS),
         )
