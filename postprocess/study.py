@@ -7,8 +7,8 @@ attempt (``[study.refine]``) ringed, and the bistable region (pressure-control
 snap-back pressure below zero: the everted dome stays everted at zero pressure) outlined; the
 compression indicator (the shell's smallest principal stretch, where recorded) with the crease
 threshold outlined; then
-each QoI against the first axis, one line per value of the second. One-axis and zipped studies
-get the line plots only.
+each QoI against the first axis, one line per value of the second. One-axis and zipped studies,
+and product studies with a single-valued axis, get the line plots only.
 """
 
 from __future__ import annotations
@@ -66,7 +66,9 @@ def _crease_outline(ds, ax, x, y, xname, yname) -> None:
     """The crease threshold of the compression indicator as a dashed red contour."""
     lam = ds["min_principal_stretch"].transpose(yname, xname).values
     level = ds["min_principal_stretch"].attrs.get("crease_stretch")
-    if level is None or np.isfinite(lam).sum() < 4 or not np.nanmin(lam) < level < np.nanmax(lam):
+    if min(lam.shape) < 2 or level is None or np.isfinite(lam).sum() < 4:
+        return  # (a contour needs at least 2 x 2 values)
+    if not np.nanmin(lam) < level < np.nanmax(lam):
         return
     ax.contour(x, y, np.ma.masked_invalid(lam), levels=[level], colors="r", linestyles="--")
     ax.plot([], [], "r--", label=f"smallest stretch {level}: crease threshold")
@@ -137,8 +139,10 @@ def line_plots(ds, var: str, path: Path) -> Path:
     elif len(dims) == 1:
         xname = dims[0]
         ax.plot(ds[xname].values, ds[var].values, "o-")
-    else:
+    else:  # along the first axis with more than one value, a line per value of the other
         xname, yname = dims[:2]
+        if ds.sizes[xname] < 2 <= ds.sizes[yname]:
+            xname, yname = yname, xname
         for yv in ds[yname].values:
             line = ds[var].sel({yname: yv})
             for extra in dims[2:]:
@@ -163,7 +167,10 @@ def plot_study(folder: str | Path) -> list[Path]:
     paths = []
     with xr.open_dataset(folder / "study.nc", engine="h5netcdf") as ds:
         ds = ds.load()
-    two_axes = len(ds["status"].dims) == 2 and "point" not in ds["status"].dims
+    dims = ds["status"].dims
+    # A map needs two axes of at least two values each; a study with a single-valued axis (a
+    # column or a row of a map) gets the line plots only.
+    two_axes = len(dims) == 2 and "point" not in dims and min(ds.sizes[d] for d in dims) >= 2
     variables = qoi_variables(ds)
     if "min_principal_stretch" in ds and np.isfinite(ds["min_principal_stretch"].values).any():
         variables.append("min_principal_stretch")  # the compression indicator, where recorded

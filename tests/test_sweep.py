@@ -102,6 +102,23 @@ def test_post_redraws_every_figure_from_study_nc_alone(serial_sweep, tmp_path):
     assert len(list((tmp_path / "figures").glob("lines_*.png"))) == len(maps)
 
 
+def test_post_draws_a_study_with_a_single_valued_axis_as_lines(serial_sweep, tmp_path):
+    # A column of a map (t = 0.5 only): no 2 x 2 grid to draw a map or a contour on (the
+    # compression indicator's crease contour raised TypeError on a 5 x 1 study), so every
+    # QoI gets its line over s, and no map.
+    out, _ = serial_sweep
+    column = open_study(out).isel(t=[0])
+    assert dict(column.sizes) == {"s": 2, "t": 1}
+    column.to_netcdf(tmp_path / "study.nc", engine="h5netcdf")
+    code = subprocess.run(
+        [sys.executable, "-m", "workbench", "post", str(tmp_path)], cwd=ROOT, capture_output=True
+    )
+    assert code.returncode == 0, code.stderr.decode()
+    assert not list((tmp_path / "figures").glob("map_*.png"))
+    lines = sorted(p.name for p in (tmp_path / "figures").glob("lines_*.png"))
+    assert "lines_W_in_mJ.png" in lines and "lines_min_principal_stretch.png" in lines
+
+
 def test_killed_sweep_resumes_running_only_the_missing_points(serial_sweep, tmp_path, jit_dir):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "workbench", "sweep", str(TINY), "--out", str(out)]
