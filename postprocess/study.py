@@ -66,9 +66,7 @@ def _crease_outline(ds, ax, x, y, xname, yname) -> None:
     """The crease threshold of the compression indicator as a dashed red contour."""
     lam = ds["min_principal_stretch"].transpose(yname, xname).values
     level = ds["min_principal_stretch"].attrs.get("crease_stretch")
-    if min(lam.shape) < 2 or level is None or np.isfinite(lam).sum() < 4:
-        return  # (a contour needs at least 2 x 2 values)
-    if not np.nanmin(lam) < level < np.nanmax(lam):
+    if level is None or np.isfinite(lam).sum() < 4 or not np.nanmin(lam) < level < np.nanmax(lam):
         return
     ax.contour(x, y, np.ma.masked_invalid(lam), levels=[level], colors="r", linestyles="--")
     ax.plot([], [], "r--", label=f"smallest stretch {level}: crease threshold")

@@ -308,8 +308,8 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
         x = problem.get_state()
         x[: problem.system.n_owned] *= 1.5
         problem.set_state(x)
-        uphill.append(problem.strain_energy())
-        return RelaxResult(True, 1, 0, 0.0, travel=problem.max_displacement(x) / 3.0)
+        uphill.append(problem.max_displacement(x) / 3.0)  # the flow's travel
+        return RelaxResult(True, 1, 0, 0.0, travel=uphill[-1])
 
     monkeypatch.setattr(device_cycle, "relax", first_flow_lands_uphill)
     _, summary, _ = device_run
