@@ -1,9 +1,10 @@
 """Sweep benchmark: the reference study (5 x 5, s x t) on all cores, time per point and split.
 
 Runs ``mpirun -n RANKS workbench sweep studies/eccentricity_thickness.toml`` (one rank per
-point) into ``benchmarks/results/sweep/`` (resumed if interrupted: delete the folder for a fresh
-timing), then writes ``benchmarks/results/sweep.json`` and prints the per-point table and how
-the time splits into meshing, form compilation + set-up, path following and the rest.
+point) into ``benchmarks/results/sweep-<study>/`` (resumed if interrupted: delete its
+``points/`` for a fresh timing), then writes ``benchmarks/results/sweep-<study>.json`` and prints
+the per-point table and how the time splits into meshing, form compilation + set-up, path
+following and the rest (a refined point's first attempt is in the rest).
 Environment: ``WB_SWEEP_STUDY`` (a study file instead of the reference one, e.g.
 ``studies/eccentricity_thickness_coarse.toml``), ``WB_SWEEP_RANKS`` (default 2),
 ``WB_SWEEP_SET`` (extra ``--set`` overrides, separated by spaces, e.g. ``mesh.size=0.5``),
