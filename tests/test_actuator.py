@@ -292,17 +292,20 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
     # snap can reach. Forced here: the first flow of each limit-point snap (the one given a
     # release) "lands" on its start with the displacement scaled by 1.5 (measured: E = -0.013
     # and -0.009 mJ, against the 2e-5 and 1e-5 mJ the two real snaps release). The runner must
-    # discard it and flow again from the fold at the snap's own setting: that flow is the one
-    # of fold_overshoot = 0 (20 LUs for the loading snap, as there), which the test above shows
-    # lands where the default run does (to 2.2e-9), so the jumps and W agree with the default
-    # run to 1e-6 (the landings' Newton tolerance), and each snap records two flows.
+    # discard it and flow again from the fold at the snap's own setting, without the kick along
+    # the secant (whose energy can lift a flow over a ridge: map point (0, 0.15)): a descent
+    # from the fold's own state, which lands where the default run does, so the jumps and W
+    # agree with the default run to 1e-6 (the landings' Newton tolerance), and each snap
+    # records two flows.
     import workbench.device_cycle as device_cycle
     from workbench.relaxation import RelaxResult
 
     relax = device_cycle.relax
     uphill = []
+    flows = []  # (given a release: a limit point's first flow, kicked) of every flow
 
     def first_flow_lands_uphill(problem, *args, release=None, **kwargs):
+        flows.append((release is not None, kwargs.get("kick") is not None))
         if release is None:
             return relax(problem, *args, release=release, **kwargs)
         x = problem.get_state()
@@ -318,6 +321,10 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
     retried = json.loads((tmp_path / "summary.json").read_text())
     folds = [e for e in retried["snap_events"] if e["type"] == "limit point"]
     assert len(folds) >= 2 and len(uphill) == len(folds)
+    retries = [flows[i + 1] for i, (first, _) in enumerate(flows) if first]
+    assert len(retries) == len(folds)
+    assert all(kicked for first, kicked in flows if first)
+    assert all(not first and not kicked for first, kicked in retries)
     for event in folds:
         assert event["landed"] and event["relaxation_flows"] == 2
         assert event["relaxed_at"] == event["control"]  # the second flow at the snap's setting
@@ -329,6 +336,40 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
             assert a[key] == pytest.approx(b[key], rel=1e-6), key
     for key in ("W_in_mJ", "W_out_mJ"):
         assert default[key] == pytest.approx(again[key], rel=1e-6), key
+
+
+def test_a_snap_whose_unkicked_flow_from_the_fold_lands_above_it_too_stops_the_cycle(
+    tmp_path, monkeypatch
+):
+    # Where the flow from the fold without a kick lands above the fold as well, no flow found
+    # a state the snap can reach: the cycle stops there with that reason (a point of a sweep
+    # is then recorded as failed, "did not land", and refined where the study says so), rather
+    # than going on from a landing that releases negative energy (session 24: map points
+    # (0, 0.15) and (0, 0.3) reported E = -2.9e-4 and -9.4e-3 mJ). Forced: every flow "lands"
+    # on its start scaled by 1.5; the cycle's first snap is the fold at V - V0 = 11.3 mm^3.
+    import workbench.device_cycle as device_cycle
+    from workbench.relaxation import RelaxResult
+
+    flows = []  # kicked, given a release
+
+    def every_flow_lands_uphill(problem, *args, release=None, kick=None, **kwargs):
+        flows.append((kick is not None, release is not None))
+        x = problem.get_state()
+        x[: problem.system.n_owned] *= 1.5
+        problem.set_state(x)
+        return RelaxResult(True, 1, 0, 0.0, travel=problem.max_displacement(x) / 3.0)
+
+    monkeypatch.setattr(device_cycle, "relax", every_flow_lands_uphill)
+    scene = load_scene("studies/scenes/eccentric_dome.toml", DEVICE)
+    run_scene(scene, tmp_path, MPI.COMM_WORLD, progress=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "stopped"
+    assert "did not land (it landed" in summary["message"]
+    assert "above its fold under the device, from the fold without a kick too" in summary["message"]
+    assert flows == [(True, True), (False, False)]  # from past the fold, kicked; then neither
+    (event,) = summary["snap_events"]
+    assert event["type"] == "limit point" and not event["landed"]
+    assert event["relaxation_flows"] == 2
 
 
 def test_the_unloading_takes_the_loadings_states_where_it_runs_back_along_its_branch(

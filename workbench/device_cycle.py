@@ -596,19 +596,34 @@ class DeviceCycleRunner:
                     else 0.5 * (origin[1] + p_to) * (v_to - origin[0])
                 )
                 released = u_from - pb.strain_energy() + across
-                if c_relax is None or released >= -SWITCH_ENERGY * abs(u_from):
+                if released >= -SWITCH_ENERGY * abs(u_from) or kind != "limit point":
+                    break
+                if c_relax is None and kick is None:
+                    # The unkicked flow from the fold landed above it too: none reaches a state
+                    # the snap can, which the point's record says (not a loop with E < 0).
+                    pb.set_state(x_from)
+                    result = replace(
+                        result,
+                        landed=False,
+                        message=(
+                            f"it landed {-released:.3g} mJ above its fold under the device, "
+                            "from the fold without a kick too: not a state a snap can reach"
+                        ),
+                    )
                     break
                 # The device's energy rose across the snap: no flow from the fold at the snap's
                 # own setting reaches this state (the flow started past it, where the branch it
-                # left is gone, and was carried into another basin). Again, from the fold.
+                # left is gone, or its kick lifted it over a ridge, and it was carried into
+                # another basin). Again, from the fold, unkicked: a descent from the fold's own
+                # state, which ends below it.
                 info(
                     self.comm,
                     f"    the landing is {-released:.3g} mJ above the fold under the device: "
                     "not a state the snap can reach; the flow again from the fold, at the "
-                    "snap's own setting",
+                    "snap's own setting, without a kick",
                 )
                 pb.set_state(x_from)
-                control.target, c_relax = c_snap, None
+                control.target, c_relax, kick = c_snap, None, None
             event = {
                 "device": device,
                 "phase": phase,
