@@ -615,7 +615,7 @@ class DeviceCycleRunner:
                 # own setting reaches this state (the flow started past it, where the branch it
                 # left is gone, or its kick lifted it over a ridge, and it was carried into
                 # another basin). Again, from the fold, unkicked: a descent from the fold's own
-                # state, which ends below it.
+                # state (its momentum aside), so it should end below it.
                 info(
                     self.comm,
                     f"    the landing is {-released:.3g} mJ above the fold under the device: "
