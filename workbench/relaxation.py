@@ -85,7 +85,9 @@ class RelaxationSettings:
             (:class:`RelaxationTerm`).
         step_rtol: Relative Newton tolerance of a pseudo-time step (its state is transient:
             only the landing is solved to the scene's tolerances). 1e-3 (1e-6 until session
-            23): the same landings, 12-22 % fewer Newton iterations (README "Speed").
+            23): the same landings on the runs compared, 12-22 % fewer Newton iterations
+            (README "Speed"); a flow that lands above its fold is run again from the fold
+            without a kick (``workbench.device_cycle``; session 24's map).
         momentum: Heavy-ball factor mu: each step is centred on u_k + mu (u_k - u_{k-1})
             (backward Euler of a damped second-order flow; 0: the plain gradient flow). The
             motion carries the state through the flat energy of a fold's neighbourhood.
