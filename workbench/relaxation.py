@@ -109,39 +109,35 @@ class RelaxationSettings:
     def from_dict(cls, d: dict, name: str = "snap") -> RelaxationSettings:
         keys = [f.name for f in fields(cls)]
         check_keys(name, d, keys)
+
+        def get(key):  # the given value, or the field's default
+            return d.get(key, getattr(cls, key))
+
         return cls(
-            max_move=check_range(f"{name}.max_move", d.get("max_move", 0.25), 0, 10, low_open=True),
+            max_move=check_range(f"{name}.max_move", get("max_move"), 0, 10, low_open=True),
             initial_shift=check_range(
                 f"{name}.initial_shift",
-                d.get("initial_shift", 1e-2),
+                get("initial_shift"),
                 0,
                 STUCK_SHIFT,
                 low_open=True,
                 high_open=True,
             ),
             min_shift=check_range(
-                f"{name}.min_shift", d.get("min_shift", 0.0), 0, STUCK_SHIFT, high_open=True
+                f"{name}.min_shift", get("min_shift"), 0, STUCK_SHIFT, high_open=True
             ),
-            max_steps=int(check_range(f"{name}.max_steps", d.get("max_steps", 200), 1, 100000)),
+            max_steps=int(check_range(f"{name}.max_steps", get("max_steps"), 1, 100000)),
             landing_move=check_range(
-                f"{name}.landing_move", d.get("landing_move", 0.05), 0, 1, low_open=True
+                f"{name}.landing_move", get("landing_move"), 0, 1, low_open=True
             ),
             perturbation=check_range(
-                f"{name}.perturbation", d.get("perturbation", 0.02), 0, 10, low_open=True
+                f"{name}.perturbation", get("perturbation"), 0, 10, low_open=True
             ),
-            fold_kick=check_range(
-                f"{name}.fold_kick", d.get("fold_kick", 0.1), 0, 10, low_open=True
-            ),
-            fold_overshoot=check_range(
-                f"{name}.fold_overshoot", d.get("fold_overshoot", 0.1), 0.0, 0.5
-            ),
-            momentum=check_range(
-                f"{name}.momentum", d.get("momentum", 0.8), 0.0, 1.0, high_open=True
-            ),
-            step_rtol=check_range(
-                f"{name}.step_rtol", d.get("step_rtol", 1e-3), 0.0, 0.1, low_open=True
-            ),
-            metric=check_choice(f"{name}.metric", d.get("metric", "stiffness"), METRICS),
+            fold_kick=check_range(f"{name}.fold_kick", get("fold_kick"), 0, 10, low_open=True),
+            fold_overshoot=check_range(f"{name}.fold_overshoot", get("fold_overshoot"), 0.0, 0.5),
+            momentum=check_range(f"{name}.momentum", get("momentum"), 0.0, 1.0, high_open=True),
+            step_rtol=check_range(f"{name}.step_rtol", get("step_rtol"), 0.0, 0.1, low_open=True),
+            metric=check_choice(f"{name}.metric", get("metric"), METRICS),
         )
 
 
