@@ -283,6 +283,16 @@ def test_a_snap_relaxed_past_its_fold_lands_where_the_snap_at_the_fold_does(devi
     assert all(e["relaxed_at"] == e["control"] for e in at_fold["snap_events"])
 
 
+def _lands_uphill(problem):
+    """A stub flow's "landing": the state with its displacement x 1.5 (E < 0 at a fold)."""
+    from workbench.relaxation import RelaxResult
+
+    x = problem.get_state()
+    x[: problem.system.n_owned] *= 1.5
+    problem.set_state(x)
+    return RelaxResult(True, 1, 0, 0.0, travel=problem.max_displacement(x) / 3.0)
+
+
 def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the_fold(
     device_run, tmp_path, monkeypatch
 ):
@@ -298,7 +308,6 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
     # agree with the default run to 1e-6 (the landings' Newton tolerance), and each snap
     # records two flows.
     import workbench.device_cycle as device_cycle
-    from workbench.relaxation import RelaxResult
 
     relax = device_cycle.relax
     uphill = []
@@ -308,11 +317,9 @@ def test_a_landing_above_its_fold_is_thrown_away_and_the_flow_run_again_from_the
         flows.append((release is not None, kwargs.get("kick") is not None))
         if release is None:
             return relax(problem, *args, release=release, **kwargs)
-        x = problem.get_state()
-        x[: problem.system.n_owned] *= 1.5
-        problem.set_state(x)
-        uphill.append(problem.max_displacement(x) / 3.0)  # the flow's travel
-        return RelaxResult(True, 1, 0, 0.0, travel=uphill[-1])
+        result = _lands_uphill(problem)
+        uphill.append(result.travel)
+        return result
 
     monkeypatch.setattr(device_cycle, "relax", first_flow_lands_uphill)
     _, summary, _ = device_run
@@ -348,16 +355,12 @@ def test_a_snap_whose_unkicked_flow_from_the_fold_lands_above_it_too_stops_the_c
     # (0, 0.15) and (0, 0.3) reported E = -2.9e-4 and -9.4e-3 mJ). Forced: every flow "lands"
     # on its start scaled by 1.5; the cycle's first snap is the fold at V - V0 = 11.3 mm^3.
     import workbench.device_cycle as device_cycle
-    from workbench.relaxation import RelaxResult
 
     flows = []  # kicked, given a release
 
     def every_flow_lands_uphill(problem, *args, release=None, kick=None, **kwargs):
         flows.append((kick is not None, release is not None))
-        x = problem.get_state()
-        x[: problem.system.n_owned] *= 1.5
-        problem.set_state(x)
-        return RelaxResult(True, 1, 0, 0.0, travel=problem.max_displacement(x) / 3.0)
+        return _lands_uphill(problem)
 
     monkeypatch.setattr(device_cycle, "relax", every_flow_lands_uphill)
     scene = load_scene("studies/scenes/eccentric_dome.toml", DEVICE)
