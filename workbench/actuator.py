@@ -45,7 +45,7 @@ from workbench import MBAR, __version__
 from workbench.arclength import ArcLengthFollower, ArcLengthSettings
 from workbench.branching import BranchSettings, BranchSwitcher
 from workbench.cavity import P_ATM, VolumeControl
-from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.config import SettingsError, check_choice, check_keys, check_range, given_or_default
 from workbench.device_cycle import CycleSettings, DeviceCycleRunner, empty_cycle, make_control
 from workbench.dynamics import DynamicSettings
 from workbench.hysteresis import along_path, device_cycle, loop_area
@@ -196,12 +196,12 @@ class ActuatorSettings:
         formulation = Formulation(
             kind=check_choice(
                 "model.formulation",
-                model.get("formulation", "mixed"),
+                model.get("formulation", Formulation.kind),
                 ("mixed", "displacement", "shell"),
             ),
             degree=model.get("degree", mesh.order),
-            pressure_element=model.get("pressure_element", "P1"),
-            thickness_points=model.get("thickness_points", 3),
+            pressure_element=given_or_default(model, Formulation, "pressure_element"),
+            thickness_points=given_or_default(model, Formulation, "thickness_points"),
         )
         # before any gmsh call
         if formulation.kind == "shell":

@@ -22,12 +22,13 @@ branch at amplitude ds; the path is continued from there away from x_c.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from workbench.config import SettingsError, check_keys, check_range
+from workbench.config import SettingsError, check_keys, check_range, given_or_default
 from workbench.petsc_options import apply_options, unique_prefix
 
 EIGEN_OPTIONS = {
@@ -150,15 +151,14 @@ class BranchSettings:
     def from_dict(cls, d: dict, stability: bool = True) -> BranchSettings:
         """From a scene's ``[branching]`` table (validated; needs ``stability.inertia``)."""
         check_keys("branching", d, ["enabled", "bisections", "amplitude", "max_switches"])
+        get = partial(given_or_default, d, cls)
         settings = cls(
-            enabled=bool(d.get("enabled", False)),
-            bisections=int(check_range("branching.bisections", d.get("bisections", 4), 0, 20)),
+            enabled=bool(get("enabled")),
+            bisections=int(check_range("branching.bisections", get("bisections"), 0, 20)),
             amplitude=check_range(
-                "branching.amplitude", d.get("amplitude", 0.25), 0.0, 100.0, low_open=True
+                "branching.amplitude", get("amplitude"), 0.0, 100.0, low_open=True
             ),
-            max_switches=int(
-                check_range("branching.max_switches", d.get("max_switches", 3), 0, 100)
-            ),
+            max_switches=int(check_range("branching.max_switches", get("max_switches"), 0, 100)),
         )
         if settings.enabled and not stability:
             raise SettingsError(

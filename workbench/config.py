@@ -151,3 +151,11 @@ def check_keys(name: str, given: Mapping[str, Any], known: list[str] | tuple[str
     unknown = sorted(set(given) - set(known))
     if unknown:
         raise SettingsError(f"unknown key(s) {unknown} in [{name}]; known: {sorted(known)}")
+
+
+def given_or_default(given: Mapping[str, Any], settings_class: type, key: str) -> Any:
+    """The value a settings table gives for ``key``, else the settings dataclass's default.
+
+    Each default is then written once, on the dataclass field (``key`` is the field's name).
+    """
+    return given[key] if key in given else getattr(settings_class, key)

@@ -23,13 +23,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
 from workbench import MBAR
 from workbench.branching import critical_mode
 from workbench.cavity import GasControl, PressureControl, VolumeControl
-from workbench.config import check_bool, check_keys, check_range
+from workbench.config import check_bool, check_keys, check_range, given_or_default
 from workbench.hysteresis import DeviceCycle, Jump, jump_work
 from workbench.log import info
 from workbench.relaxation import RelaxationSettings, device_energy, relax
@@ -101,17 +102,14 @@ class CycleSettings:
             cycle,
             ["steps", "min_step", "bisections", "max_snaps", "fold_approach", "retrace"],
         )
-        retrace = check_bool("cycle.retrace", cycle.get("retrace", True))
+        get = partial(given_or_default, cycle, cls)
+        retrace = check_bool("cycle.retrace", get("retrace"))
         return cls(
-            steps=int(check_range("cycle.steps", cycle.get("steps", 24), 1, 10000)),
-            min_step=check_range(
-                "cycle.min_step", cycle.get("min_step", 1e-3), 0.0, 0.5, low_open=True
-            ),
-            bisections=int(check_range("cycle.bisections", cycle.get("bisections", 4), 0, 30)),
-            max_snaps=int(check_range("cycle.max_snaps", cycle.get("max_snaps", 6), 0, 1000)),
-            fold_approach=check_range(
-                "cycle.fold_approach", cycle.get("fold_approach", 0.7), 0.0, 0.95
-            ),
+            steps=int(check_range("cycle.steps", get("steps"), 1, 10000)),
+            min_step=check_range("cycle.min_step", get("min_step"), 0.0, 0.5, low_open=True),
+            bisections=int(check_range("cycle.bisections", get("bisections"), 0, 30)),
+            max_snaps=int(check_range("cycle.max_snaps", get("max_snaps"), 0, 1000)),
+            fold_approach=check_range("cycle.fold_approach", get("fold_approach"), 0.0, 0.95),
             retrace=retrace,
             relaxation=RelaxationSettings.from_dict(snap),
         )

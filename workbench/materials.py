@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import ufl
 from dolfinx import fem
 
-from workbench.config import SettingsError, check_choice, check_keys, check_range
+from workbench.config import SettingsError, check_choice, check_keys, check_range, given_or_default
 
 SPLITS = ("isochoric", "none")
 
@@ -49,7 +49,7 @@ class NeoHookean:
         check_keys(name, d, ["model", "mu", "kappa", "kappa_over_mu", "density", "split"])
         if d.get("model", "neo_hookean") != "neo_hookean":
             raise SettingsError(f"{name}.model = {d['model']!r} is not one of ['neo_hookean']")
-        mu = check_range(f"{name}.mu", d.get("mu", 0.68), 0.0, None, low_open=True)
+        mu = check_range(f"{name}.mu", given_or_default(d, cls, "mu"), 0.0, None, low_open=True)
         if "kappa" in d and "kappa_over_mu" in d:
             raise SettingsError(f"give {name}.kappa or {name}.kappa_over_mu, not both")
         if "kappa_over_mu" in d:
@@ -61,8 +61,8 @@ class NeoHookean:
             kappa = check_range(
                 f"{name}.kappa", d.get("kappa", 1000 * mu), 0.0, None, low_open=True
             )
-        density = check_range(f"{name}.density", d.get("density", 1.24e-9), 0.0, None)
-        split = check_choice(f"{name}.split", d.get("split", "isochoric"), SPLITS)
+        density = check_range(f"{name}.density", given_or_default(d, cls, "density"), 0.0, None)
+        split = check_choice(f"{name}.split", given_or_default(d, cls, "split"), SPLITS)
         if split == "none" and kappa <= 2.0 * mu / 3.0:
             raise SettingsError(
                 f"{name}.split = 'none' needs kappa > 2 mu / 3 = {2 * mu / 3:g} MPa (got {kappa:g})"

@@ -39,13 +39,14 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from functools import partial
 
 import numpy as np
 import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from workbench.config import check_choice, check_keys, check_range
+from workbench.config import check_choice, check_keys, check_range, given_or_default
 from workbench.log import info
 
 METRICS = ("stiffness", "elastic", "mass")
@@ -110,8 +111,7 @@ class RelaxationSettings:
         keys = [f.name for f in fields(cls)]
         check_keys(name, d, keys)
 
-        def get(key):  # the given value, or the field's default
-            return d.get(key, getattr(cls, key))
+        get = partial(given_or_default, d, cls)
 
         return cls(
             max_move=check_range(f"{name}.max_move", get("max_move"), 0, 10, low_open=True),
