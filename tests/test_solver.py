@@ -209,6 +209,7 @@ def test_the_probes_tangent_makes_the_fold_guard_cheaper(comm):
         p_max = case.exact_maximum()[2]
         path = follower.follow(np.linspace(0.0, 1.1 * p_max, 12)[1:])
         assert path.status == "stopped" and path.fold_predicted
+        assert "This is a pressure limit point" in path.message
         assert path.points[-1].pressure == pytest.approx(p_max, rel=2e-3)
         counts[use] = (len(solves), sum(solves), path.points[-1].pressure)
         probe.destroy()
@@ -272,6 +273,10 @@ def test_towards_a_fold_no_step_returns_to_a_control_that_failed(comm, monkeypat
     min_step = 1e-3 * r["pressure_maximum_exact"] * 1.1 / 11
     assert r["status"] == "stopped"
     assert wall - min_step < r["pressure"][-1] <= wall
+    # The stop is reported as Newton failing short of the predicted maximum (0.118 mu, ~120
+    # minimum steps ahead), not as the limit point.
+    assert "minimum steps short of the limit point" in r["message"], r["message"]
+    assert "This is a pressure limit point" not in r["message"]
     c, failed = 0.0, math.inf
     for target, ok in attempts:
         if failed - c > 2.0 * min_step:

@@ -156,6 +156,12 @@ def _extrapolate_with_slopes(
     return h00 * x0 + h10 * h * t0 + h01 * x1 + h11 * h * t1
 
 
+# A stop within this many minimum steps of the limit point the last states predict is that
+# limit point (the fold guard steps to within one minimum step of it); farther off, Newton
+# failed short of it.
+FOLD_LOCATED = 10.0
+
+
 @dataclass
 class FoldEstimate:
     """The device's limit point ahead, from c(s) = a (s - s_fold)^2 + c_fold near it.
@@ -486,9 +492,13 @@ class PathFollower:
                     step = min_step * 10
                     continue
                 path.status = "stopped"
+                ahead = None
                 if len(history) >= 3:  # enough states to tell whether the branch bends back
-                    path.fold_predicted = self._fold_ahead(arcs, history, rates) is not None
-                path.message = self._blocked_message(path, control, c, result.reason)
+                    ahead = self._fold_ahead(arcs, history, rates)
+                    path.fold_predicted = ahead is not None
+                path.message = self._blocked_message(
+                    path, control, c, result.reason, ahead, min_step
+                )
                 info(self.comm, path.message)
                 bar.close()
                 return path
@@ -496,7 +506,20 @@ class PathFollower:
         bar.close()
         return path
 
-    def _blocked_message(self, path: PathResult, control, c: float, reason: str) -> str:
+    def _blocked_message(
+        self,
+        path: PathResult,
+        control,
+        c: float,
+        reason: str,
+        ahead: FoldEstimate | None,
+        min_step: float,
+    ) -> str:
+        """Why the path stopped at control ``c``: a limit point, or Newton failing before one.
+
+        ``ahead`` is the limit point the last states bend back towards (None: they do not, or
+        too few states to tell).
+        """
         p, v = self.problem.cavity_pressure(), self.problem.cavity_volume()
         slope = ""
         if len(path.points) >= 2:
@@ -520,6 +543,14 @@ class PathFollower:
                 f"{stop}, but the last states do not bend back towards a limit point: a solver "
                 "failure on a smooth stretch of the branch, not a snap (other solver options or "
                 "a smaller minimum step may pass it)."
+            )
+        gap = math.inf if ahead is None else abs(ahead.control - c)
+        if gap > FOLD_LOCATED * min_step and path.fold_predicted:
+            return (
+                f"{stop}, {gap / min_step:.0f} minimum steps short of the limit point the last "
+                f"states bend back towards (predicted at {control.name} = {ahead.control:.8g}, "
+                f"{gap:.3g} ahead): Newton failed before it, so the stop is not located as that "
+                "limit point (other solver options or a smaller minimum step may come closer)."
             )
         return f"{stop}. This is {hint}"
 
