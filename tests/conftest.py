@@ -42,3 +42,40 @@ def mirror_map_check():
         return mirror_map, x_full
 
     return check
+
+
+@pytest.fixture
+def jacobian_assembly_check():
+    """A check that a bordered system's K is DOLFINx's (workbench.assembly).
+
+    ``check(system, rtol)``: K at the system's current state, with and without the Dirichlet
+    conditions, by the positioned assembler the system uses and by DOLFINx's assembler (the
+    system's fallback): the relative Frobenius norm of the difference is at most ``rtol``.
+    """
+    from dolfinx import fem
+
+    def check(system, rtol):
+        form = system.jacobian_form
+        constants, coefficients = fem.pack_constants(form), fem.pack_coefficients(form)
+        positioned = system._assembler
+        assert positioned is not None  # the form is one the positioned assembler handles
+        try:
+            for apply_bcs in (True, False):
+                matrices = []
+                for assembler in (positioned, None):
+                    system._assembler = assembler
+                    A = system.A.duplicate()
+                    A.zeroEntries()
+                    system.assemble_field_block(A, constants, coefficients, apply_bcs)
+                    A.assemble()
+                    matrices.append(A)
+                ours, dolfinx_k = matrices
+                assert dolfinx_k.norm() > 0.0
+                dolfinx_k.axpy(-1.0, ours)
+                assert dolfinx_k.norm() <= rtol * ours.norm(), (apply_bcs, dolfinx_k.norm())
+                for A in matrices:
+                    A.destroy()
+        finally:
+            system._assembler = positioned
+
+    return check

@@ -130,6 +130,23 @@ def _sphere_pressures(comm, R, t, stretches):
 
 
 @pytest.mark.mpi
+@pytest.mark.mpi
+def test_the_shells_positioned_jacobian_is_dolfinxs(comm, jacobian_assembly_check):
+    # The shell's K - p V'' (P2 triangles, displacement and rotation fields, the symmetry
+    # planes' conditions) at a random state under a cavity pressure: the same matrix as
+    # DOLFINx assembles, with and without the conditions (workbench.assembly).
+    R, t = 1.05, 0.1
+    mesh = _surface_mesh(comm, lambda: _octant(R, 0.3))
+    planes = [(11, [0, 3, 4]), (12, [1, 3, 4]), (13, [2, 3, 4])]
+    pb = _shell(comm, mesh, planes, t, lambda X: X, frame_axis=(1.0, 1.0, -1.0),
+                symmetry_factor=8.0, name="shell_jacobian")  # fmt: skip
+    rng = np.random.default_rng(3 + comm.rank)
+    pb.state.x.array[:] = 1e-3 * rng.standard_normal(pb.state.x.array.shape)
+    pb.state.x.scatter_forward()
+    pb.pressure.value = 0.01
+    jacobian_assembly_check(pb.system, rtol=1e-13)
+
+
 def test_a_thin_sphere_inflates_as_the_exact_thick_sphere(comm):
     stretches = np.linspace(1.1, 2.0, 10)  # the pressure maximum is at l_a ~ 1.4
     pressures, exact = _sphere_pressures(comm, 1.0, 0.05, stretches)

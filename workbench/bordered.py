@@ -7,8 +7,9 @@ cavity pressure p is the extra unknown N, owned by the last rank. The matrix
      [ g_V k V'^T, g_p ]]
 
 is assembled directly into a preallocated MPIAIJ matrix (K's pattern, one dense column, one dense
-row, a stored (p, p) entry): DOLFINx assembles K through a local-to-global map with unrolled
-indices, the border is added with global indices. The pattern never changes, so MUMPS reuses its
+row, a stored (p, p) entry): K through a local-to-global map with unrolled indices (by
+:mod:`workbench.assembly`, its insertion positions found once; by DOLFINx's assembler for forms
+that one does not handle), the border with global indices. The pattern never changes, so MUMPS reuses its
 symbolic factorisation across Newton iterations and load steps. (MatNest -> AIJ conversion crashes
 in this PETSc build, which is why the matrix is assembled directly.)
 
@@ -40,6 +41,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from workbench.assembly import PositionedAssembler
 from workbench.log import info
 from workbench.petsc_options import apply_options, unique_prefix
 
@@ -165,6 +167,12 @@ class BorderedSystem:
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         A.setOption(PETSc.Mat.Option.KEEP_NONZERO_PATTERN, True)
         self.A = A
+        # K's assembly with its insertion positions found once (DOLFINx's where it cannot).
+        self._assembler = (
+            PositionedAssembler(jacobian_form, space, bcs)
+            if PositionedAssembler.handles(jacobian_form, space)
+            else None
+        )
         self.x = A.createVecRight()
         self.F = A.createVecLeft()
         self._gather_counts = comm.allgather(self.n_owned)
@@ -275,6 +283,9 @@ class BorderedSystem:
         With ``apply_bcs = False`` the Dirichlet rows and columns are kept (the block is then
         shared by problems that differ only in their conditions, see :meth:`apply_bcs`).
         """
+        if self._assembler is not None:
+            self._assembler.add_to(A, constants, coefficients, apply_bcs)
+            return
         _cpp.fem.petsc.assemble_matrix(
             A,
             self.jacobian_form._cpp_object,

@@ -1,0 +1,51 @@
+"""The Jacobian's positioned assembly (workbench.assembly) against DOLFINx's assembler."""
+
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+
+from workbench.assembly import PositionedAssembler
+from workbench.verify_sphere import SphereCase, build_problem
+
+
+def _deformed(problem, pressure: float, seed: int):
+    """The problem at a generic state: a random displacement (and solid pressure) field."""
+    rng = np.random.default_rng(seed + problem.comm.rank)
+    state = problem.state
+    state.x.array[:] = 1e-3 * rng.standard_normal(state.x.array.shape)
+    state.x.scatter_forward()
+    problem.pressure.value = pressure
+    return problem
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize(
+    "formulation, pressure_element",
+    [("mixed", "P1"), ("mixed", "P0"), ("displacement", "P1")],
+)
+def test_the_positioned_jacobian_is_dolfinxs(comm, jacobian_assembly_check, formulation,
+                                             pressure_element):  # fmt: skip
+    # The sphere octant's K - p V'' (the volume integral and the wetted surface's facet
+    # integral; the mixed element unblocked, 34 x 34 per cell, the displacement one blocked,
+    # bs = 3), at a random state under a cavity pressure of 0.05 mu: the same matrix as
+    # DOLFINx assembles, with and without the symmetry planes' conditions (measured: equal to
+    # the last bit on 1 rank, 7e-16 relative on 2, where the ghost rows' sums are ordered by
+    # PETSc's stash).
+    case = SphereCase(size=0.3, formulation=formulation, pressure_element=pressure_element)
+    problem, _ = build_problem(comm, case)
+    jacobian_assembly_check(_deformed(problem, 0.05, seed=1).system, rtol=1e-13)
+
+
+def test_forms_with_interior_facet_integrals_are_left_to_dolfinx(comm):
+    # An interior facet integral needs both cells' data: not a form the positioned assembler
+    # takes (the system then assembles with DOLFINx's), unlike the cell and exterior facet
+    # integrals of the model's Jacobians.
+    problem, _ = build_problem(comm, SphereCase(size=0.4))
+    space = problem.space
+    u, v = ufl.TrialFunction(space), ufl.TestFunction(space)
+    jump = fem.form(ufl.inner(ufl.jump(u), ufl.jump(v)) * ufl.dS)
+    volume = fem.form(ufl.inner(u, v) * ufl.dx + ufl.inner(u, v) * ufl.ds)
+    assert not PositionedAssembler.handles(jump, space)
+    assert PositionedAssembler.handles(volume, space)
+    assert PositionedAssembler.handles(problem.system.jacobian_form, space)
