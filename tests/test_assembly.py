@@ -49,3 +49,42 @@ def test_forms_with_interior_facet_integrals_are_left_to_dolfinx(comm):
     assert not PositionedAssembler.handles(jump, space)
     assert PositionedAssembler.handles(volume, space)
     assert PositionedAssembler.handles(problem.system.jacobian_form, space)
+
+
+@pytest.mark.mpi
+def test_several_cell_and_facet_integrals_are_each_assembled_with_their_own_kernel(comm):
+    # A form of two cell integrals over tagged halves of the octant (different integrands)
+    # plus one over all cells and one exterior facet integral: each integral's kernel, cells
+    # and coefficients are paired as DOLFINx pairs them (the same matrix to 1e-13).
+    from dolfinx import mesh as dmesh
+    from dolfinx.fem import petsc as fem_petsc
+
+    problem, _ = build_problem(comm, SphereCase(size=0.4))
+    space = problem.space
+    domain = space.mesh
+    tdim = domain.topology.dim
+    n_cells = domain.topology.index_map(tdim).size_local
+    midpoints = dmesh.compute_midpoints(domain, tdim, np.arange(n_cells, dtype=np.int32))
+    cells = np.arange(n_cells, dtype=np.int32)
+    tags = dmesh.meshtags(domain, tdim, cells, np.where(midpoints[:, 0] > 0.5, 2, 1))
+    dx = ufl.Measure("dx", domain=domain, subdomain_data=tags)
+    u, v = ufl.TrialFunction(space), ufl.TestFunction(space)
+    state = _deformed(problem, 0.0, seed=2).state
+    weight = 1.0 + ufl.inner(state, state)  # a coefficient, different per cell
+    form = fem.form(
+        ufl.inner(ufl.grad(u), ufl.grad(v)) * dx(1)
+        + 3.0 * weight * ufl.inner(u, v) * dx(2)
+        + ufl.inner(u, v) * ufl.dx
+        + weight * ufl.inner(u, v) * ufl.ds
+    )
+    assert PositionedAssembler.handles(form, space)
+    ours = fem_petsc.create_matrix(form)
+    PositionedAssembler(form, space, []).add_to(
+        ours, fem.pack_constants(form), fem.pack_coefficients(form), apply_bcs=False
+    )
+    ours.assemble()
+    reference = fem_petsc.assemble_matrix(form)
+    reference.assemble()
+    assert reference.norm() > 0.0
+    reference.axpy(-1.0, ours)
+    assert reference.norm() <= 1e-13 * ours.norm()
