@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import ufl
 from dolfinx import fem
+from petsc4py import PETSc
 
 from workbench.assembly import PositionedAssembler
-from workbench.verify_sphere import SphereCase, build_problem
+from workbench.verify_sphere import SphereCase, build_problem, run_sphere
 
 
 def _deformed(problem, pressure: float, seed: int):
@@ -78,13 +79,26 @@ def test_several_cell_and_facet_integrals_are_each_assembled_with_their_own_kern
         + weight * ufl.inner(u, v) * ufl.ds
     )
     assert PositionedAssembler.handles(form, space)
-    ours = fem_petsc.create_matrix(form)
-    PositionedAssembler(form, space, []).add_to(
-        ours, fem.pack_constants(form), fem.pack_coefficients(form), apply_bcs=False
-    )
+    assembler = PositionedAssembler(form, space, [])
+    values = assembler.tabulate(fem.pack_constants(form), fem.pack_coefficients(form), False)
+    ours = fem_petsc.create_matrix(form)  # (local rows and columns through its LGMap)
+    ours.setValuesLocalCSR(*assembler.local_csr, values, addv=PETSc.InsertMode.ADD_VALUES)
     ours.assemble()
     reference = fem_petsc.assemble_matrix(form)
     reference.assemble()
     assert reference.norm() > 0.0
     reference.axpy(-1.0, ours)
     assert reference.norm() <= 1e-13 * ours.norm()
+
+
+def test_the_sphere_inflates_the_same_with_dolfinxs_assembler(comm, monkeypatch):
+    # The system's other path (a form the positioned assembler does not take: DOLFINx's
+    # assembler into a CSR-preallocated matrix) traces the same volume-controlled path: every
+    # pressure to 1e-10 (the two matrices agree to round-off; measured: equal).
+    case = SphereCase(size=0.4, steps=6)
+    positioned = run_sphere(comm, case, show_progress=False)
+    monkeypatch.setattr(PositionedAssembler, "handles", staticmethod(lambda form, space: False))
+    fallback = run_sphere(comm, case, show_progress=False)
+    assert positioned["status"] == fallback["status"] == "complete"
+    assert len(positioned["pressure"]) == len(fallback["pressure"]) == 7
+    np.testing.assert_allclose(fallback["pressure"], positioned["pressure"], rtol=1e-10)

@@ -6,10 +6,11 @@ entries per cell that search was ~40 % of a Jacobian assembly (README "Speed"). 
 element kernels FFCx generated for the form are called from a small C loop (compiled once per
 machine with cffi and the C compiler DOLFINx's JIT uses), which adds each element matrix
 into this rank's local CSR array (owned and ghost rows, local columns) at positions computed
-once from the dofmap; the array then goes into the PETSc matrix row by row, its columns
-sorted, the ghost rows through PETSc's stash. Dirichlet rows and columns are skipped as
-DOLFINx skips them, with 1 on the owned diagonals. The matrix is DOLFINx's (the same element
-matrices summed in the same order on one rank; to round-off of the stash's order on several).
+once from the dofmap. The caller hands the array to PETSc (the bordered system: as the values
+of its matrix's COO layout, ``MatSetValuesCOO``, which sums the ghost rows into their
+owners). Dirichlet rows and columns are skipped as DOLFINx skips them, with 1 on the owned
+diagonals. The matrix is DOLFINx's (the same element matrices summed in the same order on one
+rank; to round-off of the ghost rows' order on several).
 
 Forms with interior facet integrals or elements that need dof transformations are not
 handled here (:meth:`PositionedAssembler.handles` says so); the callers keep DOLFINx's
@@ -121,7 +122,7 @@ class PositionedAssembler:
         cpp_form, ufcx = form._cpp_object, form.ufcx_form
         mesh = space.mesh
         self._x = mesh.geometry.x
-        self._x_dofmap = np.ascontiguousarray(mesh.geometry.dofmap, dtype=np.int32)
+        self._x_dofmap = np.ascontiguousarray(mesh.geometry.dofmaps[0], dtype=np.int32)
         bs = space.dofmap.index_map_bs
         imap = space.dofmap.index_map
         n_local = (imap.size_local + imap.num_ghosts) * bs
@@ -176,18 +177,35 @@ class PositionedAssembler:
         self._none = np.zeros(1)  # a valid pointer for an empty coefficient or constant pack
         self._ffi = ffi
 
-    def add_to(
-        self, A: PETSc.Mat, constants: np.ndarray, coefficients: dict, apply_bcs: bool = True
-    ) -> None:
-        """A += the form's matrix (A: local-to-global map and pattern of the form's space).
+    @property
+    def local_csr(self) -> tuple[np.ndarray, np.ndarray]:
+        """(indptr, columns) of the rank's local CSR, in :meth:`tabulate`'s order.
+
+        Local rows (owned, then ghost) and local columns, each row's columns sorted.
+        """
+        return self._indptr, self._indices
+
+    def tabulate(
+        self,
+        constants: np.ndarray,
+        coefficients: dict,
+        apply_bcs: bool = True,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The rank's local CSR values of the form's matrix (its entities' contributions).
 
         Args:
-            A: The matrix (not assembled here: call ``A.assemble()`` after).
             constants: ``fem.pack_constants(form)``.
             coefficients: ``fem.pack_coefficients(form)``.
-            apply_bcs: Leave out the conditions' rows and columns, 1 on their diagonals.
+            apply_bcs: Leave out the conditions' rows and columns, 1 on their owned diagonals.
+            out: Where to write them (contiguous float64, one per CSR entry); else an array
+                of the assembler's own, overwritten by the next call.
+
+        Returns:
+            The values (``out`` if given).
         """
-        ffi, values = self._ffi, self._values
+        ffi = self._ffi
+        values = self._values if out is None else out
         values[:] = 0.0
 
         def pointer(array, ctype):
@@ -197,7 +215,7 @@ class PositionedAssembler:
         c, _c = pointer(constants, "double")
         x, _x = pointer(self._x, "double")
         x_dofmap, _xd = pointer(self._x_dofmap, "int32_t")
-        out = ffi.from_buffer("double[]", values)
+        target = ffi.from_buffer("double[]", values)
         for (kind, i, cells, facets, address), pos in zip(
             self._integrals, self._positions[apply_bcs], strict=True
         ):
@@ -216,8 +234,8 @@ class PositionedAssembler:
                 self._x_dofmap.shape[1],
                 self._nd,
                 ffi.from_buffer("int32_t[]", pos),
-                out,
+                target,
             )
         if apply_bcs:
             values[self._diagonal] = 1.0
-        A.setValuesLocalCSR(self._indptr, self._indices, values, addv=PETSc.InsertMode.ADD_VALUES)
+        return values

@@ -7,11 +7,12 @@ cavity pressure p is the extra unknown N, owned by the last rank. The matrix
      [ g_V k V'^T, g_p ]]
 
 is assembled directly into a preallocated MPIAIJ matrix (K's pattern, one dense column, one dense
-row, a stored (p, p) entry): K through a local-to-global map with unrolled indices (by
-:mod:`workbench.assembly`, its insertion positions found once; by DOLFINx's assembler for forms
-that one does not handle), the border with global indices. The pattern never changes, so MUMPS reuses its
-symbolic factorisation across Newton iterations and load steps. (MatNest -> AIJ conversion crashes
-in this PETSc build, which is why the matrix is assembled directly.)
+row, a stored (p, p) entry): K by :mod:`workbench.assembly` (its insertion positions found
+once, the matrix's values set through its COO layout), or by DOLFINx's assembler through a
+local-to-global map with unrolled indices for forms that one does not handle; the border with
+global indices. The pattern never changes, so MUMPS reuses its symbolic factorisation across
+Newton iterations and load steps. (MatNest -> AIJ conversion crashes in this PETSc build,
+which is why the matrix is assembled directly.)
 
 A symmetric Jacobian (the physics says which: volume control gives [[K, -V'], [-V'^T, 0]], its
 volume row scaled by -1/k) is factorised by MUMPS LDL^T instead of LU (half the flops), with the
@@ -141,38 +142,39 @@ class BorderedSystem:
         )
         self.bc_owned = bc_local[bc_local < self.n_owned].astype(np.int32)
 
-        # Sparsity: K's pattern (from DOLFINx) + border column + dense border row.
-        # (create_matrix only preallocates; one assembly stores the pattern's entries, zeros too.)
-        K0 = fem_petsc.assemble_matrix(jacobian_form)
-        K0.assemble()
-        indptr, cols, _ = K0.getValuesCSR()
-        K0.destroy()
-        row_nnz = np.diff(indptr)
-        new_indptr = np.zeros(n_local + 1, dtype=PETSc.IntType)
-        new_indptr[1 : self.n_owned + 1] = np.cumsum(row_nnz + 1)
-        new_cols = np.empty(
-            new_indptr[self.n_owned] + (N + 1 if self.owns_multiplier else 0), PETSc.IntType
-        )
-        # Each K row keeps its columns (sorted) and gets column N appended (N is the largest).
-        pos = new_indptr[:-1][: self.n_owned]
-        ranks_in_row = np.arange(len(cols)) - np.repeat(indptr[:-1], row_nnz)
-        new_cols[np.repeat(pos, row_nnz) + ranks_in_row] = cols
-        new_cols[pos + row_nnz] = N
-        if self.owns_multiplier:
-            new_indptr[-1] = new_indptr[self.n_owned] + N + 1
-            new_cols[new_indptr[self.n_owned] :] = np.arange(N + 1)
         A = PETSc.Mat().createAIJ(((n_local, N + 1), (n_local, N + 1)), comm=comm)
-        A.setPreallocationCSR((new_indptr, new_cols))
-        A.setLGMap(self._lgmap, self._lgmap)
-        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
-        A.setOption(PETSc.Mat.Option.KEEP_NONZERO_PATTERN, True)
-        self.A = A
         # K's assembly with its insertion positions found once (DOLFINx's where it cannot).
         self._assembler = (
             PositionedAssembler(jacobian_form, space, bcs)
             if PositionedAssembler.handles(jacobian_form, space)
             else None
         )
+        if self._assembler is not None:
+            # Sparsity as a COO layout: the assembler's local CSR (ghost rows are summed into
+            # their owners by PETSc), then the border column N of the owned rows and the
+            # dense border row N; K's values are then set in one call (MatSetValuesCOO).
+            indptr, columns = self._assembler.local_csr
+            rows = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+            border_rows = [np.arange(self.row_start, self.row_start + self.n_owned)]
+            border_columns = [np.full(self.n_owned, N)]
+            if self.owns_multiplier:
+                border_rows.append(np.full(N + 1, N))
+                border_columns.append(np.arange(N + 1))
+            coo_rows = np.concatenate([l2g[rows], *border_rows]).astype(PETSc.IntType)
+            coo_columns = np.concatenate([l2g[columns], *border_columns]).astype(PETSc.IntType)
+            A.setPreallocationCOO(coo_rows, coo_columns)
+            self._coo_values = np.zeros(len(coo_rows))
+            self._field_values = self._coo_values[: len(columns)]  # K's part (a view)
+            # Its pattern stored (zeros): a duplicate, or any MatSetValues, then finds it
+            # (an unset COO matrix's duplicate does not).
+            A.setValuesCOO(self._coo_values, addv=PETSc.InsertMode.INSERT_VALUES)
+            A.assemble()
+        else:
+            A.setPreallocationCSR(self._bordered_pattern(jacobian_form, n_local, N))
+        A.setLGMap(self._lgmap, self._lgmap)
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        A.setOption(PETSc.Mat.Option.KEEP_NONZERO_PATTERN, True)
+        self.A = A
         self.x = A.createVecRight()
         self.F = A.createVecLeft()
         self._gather_counts = comm.allgather(self.n_owned)
@@ -217,6 +219,33 @@ class BorderedSystem:
         # this rank's array of the iterate it was assembled at, the count of fresh Jacobians
         # then, and A's object state after that assembly.
         self._factor: tuple[str, np.ndarray, int, int] | None = None
+
+    def _bordered_pattern(self, jacobian_form, n_local: int, N: int):
+        """(indptr, columns) of the bordered matrix's owned rows, for DOLFINx's assembler.
+
+        K's pattern (from DOLFINx) with column N appended to each row, and the dense border
+        row N on its owner.
+        """
+        # (create_matrix only preallocates; one assembly stores the pattern's entries, zeros too.)
+        K0 = fem_petsc.assemble_matrix(jacobian_form)
+        K0.assemble()
+        indptr, cols, _ = K0.getValuesCSR()
+        K0.destroy()
+        row_nnz = np.diff(indptr)
+        new_indptr = np.zeros(n_local + 1, dtype=PETSc.IntType)
+        new_indptr[1 : self.n_owned + 1] = np.cumsum(row_nnz + 1)
+        new_cols = np.empty(
+            new_indptr[self.n_owned] + (N + 1 if self.owns_multiplier else 0), PETSc.IntType
+        )
+        # Each K row keeps its columns (sorted) and gets column N appended (N is the largest).
+        pos = new_indptr[:-1][: self.n_owned]
+        ranks_in_row = np.arange(len(cols)) - np.repeat(indptr[:-1], row_nnz)
+        new_cols[np.repeat(pos, row_nnz) + ranks_in_row] = cols
+        new_cols[pos + row_nnz] = N
+        if self.owns_multiplier:
+            new_indptr[-1] = new_indptr[self.n_owned] + N + 1
+            new_cols[new_indptr[self.n_owned] :] = np.arange(N + 1)
+        return new_indptr, new_cols
 
     def enable_jacobian_reuse(self, ratio: float, max_jacobians: int) -> None:
         """Keep the last factorisation while it contracts the residual (see module docstring).
@@ -284,7 +313,10 @@ class BorderedSystem:
         shared by problems that differ only in their conditions, see :meth:`apply_bcs`).
         """
         if self._assembler is not None:
-            self._assembler.add_to(A, constants, coefficients, apply_bcs)
+            # All of A's values at once (A: this system's matrix or a duplicate, which keeps
+            # its COO layout): K's, and zeros for the border that add_border fills in.
+            self._assembler.tabulate(constants, coefficients, apply_bcs, out=self._field_values)
+            A.setValuesCOO(self._coo_values, addv=PETSc.InsertMode.INSERT_VALUES)
             return
         _cpp.fem.petsc.assemble_matrix(
             A,
