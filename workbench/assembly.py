@@ -99,7 +99,7 @@ class PositionedAssembler:
     Args:
         form: The compiled bilinear form (both arguments on ``space``).
         space: Its function space.
-        bcs: The Dirichlet conditions whose rows and columns ``add_to(..., apply_bcs=True)``
+        bcs: The Dirichlet conditions whose rows and columns ``tabulate(..., apply_bcs=True)``
             leaves out (1 on the owned diagonals instead).
     """
 
