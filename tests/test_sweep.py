@@ -241,3 +241,43 @@ def test_two_rank_sweeps_agree_with_one_rank(tmp_path, jit_dir):
             np.testing.assert_allclose(k1[var].values, ref[var].values, rtol=1e-12, atol=1e-15)
             # Distributed points: solver tolerance (Newton rtol ~1e-9 on a few steps).
             np.testing.assert_allclose(k2[var].values, ref[var].values, rtol=1e-6, atol=1e-9)
+
+
+def test_ranks_that_used_slepc_alone_exit_with_the_others(tmp_path):
+    # A sweep's group that needs a critical mode (workbench.branching, SLEPc) used to be the
+    # only one to import slepc4py, which registers a second exit-time collective cleanup on
+    # COMM_WORLD: that rank then waited in MPI_Comm_dup at exit while the other was in
+    # MPI_Finalize (every 5-point sweep of the map's columns hung so). Here rank 0 alone
+    # imports slepc4py (as workbench.branching did) and solves a tiny eigenproblem; both ranks
+    # must exit within the time limit (`import workbench` now imports slepc4py on every rank).
+    script = tmp_path / "slepc_on_rank_0.py"
+    script.write_text(
+        "from mpi4py import MPI\n"
+        "import workbench\n"
+        "from petsc4py import PETSc\n"
+        "if MPI.COMM_WORLD.rank == 0:\n"
+        "    from slepc4py import SLEPc\n"
+        "    A = PETSc.Mat().createAIJ((4, 4), nnz=1, comm=MPI.COMM_SELF)\n"
+        "    for i in range(4):\n"
+        "        A[i, i] = i + 1.0\n"
+        "    A.assemble()\n"
+        "    eps = SLEPc.EPS().create(MPI.COMM_SELF)\n"
+        "    eps.setOperators(A)\n"
+        "    eps.solve()\n"
+        "    assert eps.getConverged() >= 1\n"
+        "    eps.destroy(); A.destroy()\n"
+    )
+    mpirun = Path(sys.executable).parent / "mpirun"
+    proc = subprocess.Popen(
+        [str(mpirun), "-n", "2", sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail("mpirun -n 2 did not exit within 60 s (one rank hung at exit)")
+    assert proc.returncode == 0, err.decode()

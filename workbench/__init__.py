@@ -9,6 +9,12 @@ PETSc/SLEPc build inside the wheel); this is the one place that does it.
 
 import dolfinx_solver  # noqa: F401  (must come first)
 
+# slepc4py registers a second exit-time cleanup of PETSc's garbage on COMM_WORLD (collective)
+# when it is first imported: imported on some ranks only (a sweep's group that needs a mode,
+# workbench.branching) it left those ranks duplicating COMM_WORLD at exit while the others
+# were in MPI_Finalize, a hang. Imported here, every rank registers it.
+from slepc4py import SLEPc  # noqa: E402, F401
+
 MBAR = 1.0e-4
 """One millibar in MPa."""
 

@@ -27,6 +27,7 @@ from functools import partial
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
+from slepc4py import SLEPc
 
 from workbench.config import SettingsError, check_keys, check_range, given_or_default
 from workbench.petsc_options import apply_options, unique_prefix
@@ -74,8 +75,6 @@ def critical_mode(problem, matrix: PETSc.Mat, unstable: int = 0) -> CriticalMode
     Returns:
         The mode, or None if SLEPc converged no eigenpair (collective).
     """
-    from slepc4py import SLEPc
-
     system = problem.system
     comm = problem.comm
     B = matrix.duplicate()
