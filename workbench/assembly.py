@@ -121,7 +121,7 @@ class PositionedAssembler:
         ffi = self._lib.ffi
         cpp_form, ufcx = form._cpp_object, form.ufcx_form
         mesh = space.mesh
-        self._x = mesh.geometry.x
+        self._x = np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
         self._x_dofmap = np.ascontiguousarray(mesh.geometry.dofmaps[0], dtype=np.int32)
         bs = space.dofmap.index_map_bs
         imap = space.dofmap.index_map
@@ -136,11 +136,10 @@ class PositionedAssembler:
         # cells, local facets or None, kernel address); ufcx lists cell integrals first,
         # then exterior facets (form_integral_offsets).
         self._integrals = []
-        cdata = cffi.FFI()
         for slot, kind in enumerate((self.CELL, self.EXTERIOR_FACET)):
             for i in range(cpp_form.num_integrals(kind, 0)):
                 kernel = ufcx.form_integrals[ufcx.form_integral_offsets[slot] + i]
-                address = int(cdata.cast("uintptr_t", kernel.tabulate_tensor_float64))
+                address = int(ffi.cast("uintptr_t", kernel.tabulate_tensor_float64))
                 domain = np.asarray(cpp_form.domains(kind, i))
                 if kind == self.CELL:
                     cells, facets = np.ascontiguousarray(domain, dtype=np.int32), None
@@ -158,7 +157,6 @@ class PositionedAssembler:
         counts = np.bincount(rows, minlength=n_local)
         self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
         self._indices = columns.astype(PETSc.IntType)
-        self._values = np.zeros(len(pattern))
         positions = [np.searchsorted(pattern, k).astype(np.int32) for k in keys]
         self._positions = {False: positions}
         # With the conditions: their rows and columns left out, 1 on the owned diagonals.
@@ -176,6 +174,28 @@ class PositionedAssembler:
         self._diagonal = np.searchsorted(pattern, owned.astype(np.int64) * (n_local + 1))
         self._none = np.zeros(1)  # a valid pointer for an empty coefficient or constant pack
         self._ffi = ffi
+        # The C arguments that do not change between assemblies (the arrays are held above).
+        self._geometry = (
+            ffi.from_buffer("double[]", self._x),
+            ffi.from_buffer("int32_t[]", self._x_dofmap),
+            self._x_dofmap.shape[1],
+        )
+        self._calls = {
+            flag: [
+                (
+                    (kind, i),
+                    len(cells),
+                    ffi.from_buffer("int32_t[]", cells),
+                    ffi.NULL if facets is None else ffi.from_buffer("int32_t[]", facets),
+                    address,
+                    ffi.from_buffer("int32_t[]", pos),
+                )
+                for (kind, i, cells, facets, address), pos in zip(
+                    self._integrals, self._positions[flag], strict=True
+                )
+            ]
+            for flag in (False, True)
+        }
 
     @property
     def local_csr(self) -> tuple[np.ndarray, np.ndarray]:
@@ -198,42 +218,39 @@ class PositionedAssembler:
             constants: ``fem.pack_constants(form)``.
             coefficients: ``fem.pack_coefficients(form)``.
             apply_bcs: Leave out the conditions' rows and columns, 1 on their owned diagonals.
-            out: Where to write them (contiguous float64, one per CSR entry); else an array
-                of the assembler's own, overwritten by the next call.
+            out: Where to write them (contiguous float64, one per CSR entry); else a new
+                array.
 
         Returns:
             The values (``out`` if given).
         """
         ffi = self._ffi
-        values = self._values if out is None else out
-        values[:] = 0.0
+        if out is None:
+            values = np.zeros(len(self._indices))
+        else:
+            values = out
+            values[:] = 0.0
 
-        def pointer(array, ctype):
-            array = np.ascontiguousarray(array)
-            return ffi.from_buffer(f"{ctype}[]", array if array.size else self._none), array
+        def pointer(array):
+            array = np.ascontiguousarray(array, dtype=np.float64)
+            return ffi.from_buffer("double[]", array if array.size else self._none), array
 
-        c, _c = pointer(constants, "double")
-        x, _x = pointer(self._x, "double")
-        x_dofmap, _xd = pointer(self._x_dofmap, "int32_t")
+        c, _c = pointer(constants)
         target = ffi.from_buffer("double[]", values)
-        for (kind, i, cells, facets, address), pos in zip(
-            self._integrals, self._positions[apply_bcs], strict=True
-        ):
-            w = coefficients[(kind, i)]
-            w_ptr, _w = pointer(w, "double")
+        for key, n_entities, cells, facets, address, pos in self._calls[apply_bcs]:
+            w = coefficients[key]
+            w_ptr, _w = pointer(w)
             self._lib.lib.add_element_matrices(
-                len(cells),
-                ffi.from_buffer("int32_t[]", cells),
-                ffi.NULL if facets is None else ffi.from_buffer("int32_t[]", facets),
+                n_entities,
+                cells,
+                facets,
                 address,
                 w_ptr,
                 w.shape[1],
                 c,
-                x,
-                x_dofmap,
-                self._x_dofmap.shape[1],
+                *self._geometry,
                 self._nd,
-                ffi.from_buffer("int32_t[]", pos),
+                pos,
                 target,
             )
         if apply_bcs:
