@@ -544,8 +544,8 @@ class PathFollower:
                 "failure on a smooth stretch of the branch, not a snap (other solver options or "
                 "a smaller minimum step may pass it)."
             )
-        gap = math.inf if ahead is None else abs(ahead.control - c)
-        if gap > FOLD_LOCATED * min_step and path.fold_predicted:
+        gap = None if ahead is None else abs(ahead.control - c)
+        if gap is not None and gap > FOLD_LOCATED * min_step:
             return (
                 f"{stop}, {gap / min_step:.0f} minimum steps short of the limit point the last "
                 f"states bend back towards (predicted at {control.name} = {ahead.control:.8g}, "
