@@ -97,6 +97,16 @@ def test_points_outside_the_geometry_range_are_kept_as_invalid_with_the_reason(t
             '[axes]\n"geometry.s" = [0.0]\n',
             "unknown key(s) ['if'] in [study.refine]",
         ),
+        (
+            '[study.refine]\nmin_stretch = 1.5\nset = {"mesh.size" = 0.35}\n'
+            '[axes]\n"geometry.s" = [0.0]\n',
+            "study.refine.min_stretch = 1.5 is outside the valid range (0.0, 1.0]",
+        ),
+        (
+            '[study.refine]\nmin_stretch = "0.5"\nset = {"mesh.size" = 0.35}\n'
+            '[axes]\n"geometry.s" = [0.0]\n',
+            "study.refine.min_stretch must be a number in (0.0, 1.0]",
+        ),
     ],
 )
 def test_bad_study_files_are_rejected_naming_the_problem(tmp_path, body, message):
@@ -156,6 +166,17 @@ def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
     assert points[0].scene["mesh"] == plain[0].scene["mesh"]
     assert study.refines("volume loading: the snap did not land (...)")
     assert not study.refines("volume unloading: more than 6 snaps")
+    # With min_stretch: a failure compressed below it is not refined (its stretch known),
+    # one at or above it, or whose stretch is not known, is.
+    assert study.refine_min_stretch is None and study.refines("did not land", 0.1)
+    bounded = load_study(write_study(tmp_path, refine + "min_stretch = 0.5\n" + body))
+    assert bounded.refine_min_stretch == 0.5
+    assert not bounded.refines("the snap did not land", 0.499)
+    assert "0.499, is below study.refine.min_stretch = 0.5" in bounded.too_compressed_note(0.499)
+    assert bounded.refines("the snap did not land", 0.5)
+    assert bounded.refines("the snap did not land", None)
+    assert bounded.too_compressed_note(0.6) is None
+    assert not bounded.refines("more than 6 snaps", 0.9)
     bad = load_study(write_study(tmp_path, refine.replace("0.35", "-1.0") + body))
     with pytest.raises(SettingsError, match=r"study\.refine at \{'geometry\.s': 0\.0\}"):
         bad.points()

@@ -16,7 +16,7 @@ import xarray as xr
 from mpi4py import MPI
 
 from workbench.study import load_study
-from workbench.sweep import run_sweep
+from workbench.sweep import dry_run, run_sweep
 
 TINY = Path(__file__).parent / "data" / "tiny_study.toml"
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,7 +152,7 @@ def test_killed_sweep_resumes_running_only_the_missing_points(serial_sweep, tmp_
     }
 
 
-def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
+def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir, monkeypatch):
     # One Newton iteration per solve cannot converge: that point fails at its first volume
     # step; the other (the scene's 15) completes.
     study_file = tmp_path / "fail.toml"
@@ -173,14 +173,44 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir):
     # Both points share the geometry: it was meshed once.
     assert len(list((out / ".meshes").glob("*.msh"))) == 1
     failed = next(s for s in statuses(out) if s["status"] == "failed")
-    assert failed["last_good_state"] == {"step": 0, "volume_change_mm3": 0.0, "pressure_mbar": 0.0}
+    rest = failed["last_good_state"]
+    assert rest == {
+        "step": 0, "volume_change_mm3": 0.0, "pressure_mbar": 0.0,
+        "min_principal_stretch": rest["min_principal_stretch"],
+    }  # fmt: skip
+    assert abs(rest["min_principal_stretch"] - 1.0) < 1e-12  # the rest state: F = I
 
-    # The same study with [study.refine]: the failed point (and only it) gets its second
-    # attempt, with 15 Newton iterations: then its scene is the other point's, and so are its
-    # results (to round-off); its first attempt is kept in base/, the ok point is not rerun.
+    # [study.refine] with min_stretch: a failure compressed below it gets no second attempt,
+    # and its reason says why (the point's last good state given a stretch of 0.3 here).
     refine = '[study.refine]\nwhen = ["first volume step failed"]\n'
-    refine += 'set = {"solver.petsc.snes_max_it" = 15}\n\n[axes]'
-    study_file.write_text(study_file.read_text().replace("[axes]", refine))
+    refine += 'set = {"solver.petsc.snes_max_it" = 15}\n'
+    plain_text = study_file.read_text()
+    study_file.write_text(plain_text.replace("[axes]", refine + "min_stretch = 0.5\n\n[axes]"))
+    import workbench.sweep
+
+    compressed = {**rest, "min_principal_stretch": 0.3}
+    monkeypatch.setattr(workbench.sweep, "_last_good_state", lambda folder: compressed)
+    bounded = load_study(study_file)
+    counts = run_sweep(
+        bounded, out, MPI.COMM_SELF, progress=False, retry_failed=True, jit_cache_dir=jit_dir
+    )
+    monkeypatch.undo()
+    assert counts == {"ok": 1, "failed": 1, "invalid": 0, "pending": 0}
+    failed = next(s for s in statuses(out) if s["status"] == "failed")
+    assert "first volume step failed" in failed["reason"] and "refined" not in failed
+    assert (
+        "stretch at the last good state, 0.300, is below study.refine.min_stretch = 0.5"
+        in (failed["reason"])
+    )
+    assert not (out / "points" / failed["point_id"] / "base").exists()
+    assert "to refine" not in dry_run(bounded, out, 1, 1)
+
+    # The same study with [study.refine] and no min_stretch: the failed point (and only it)
+    # gets its second attempt, with 15 Newton iterations: then its scene is the other point's,
+    # and so are its results (to round-off); its first attempt is kept in base/, the ok point
+    # is not rerun.
+    study_file.write_text(plain_text.replace("[axes]", refine + "\n[axes]"))
+    assert "to refine" in dry_run(load_study(study_file), out, 1, 1)
     ok_before = next(s for s in statuses(out) if s["status"] == "ok")
     study = load_study(study_file)
     counts = run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir)

@@ -49,7 +49,7 @@ from workbench.config import (
 STUDY_KEYS = [
     "title", "scene", "combine", "ranks_per_point", "qois", "set", "derived", "refine",
 ]  # fmt: skip
-REFINE_KEYS = ["when", "set"]
+REFINE_KEYS = ["when", "set", "min_stretch"]
 RANGE_KEYS = {"start", "stop", "num", "step"}
 
 # QoIs collected besides the primary device's (workbench.actuator.QOI_KEYS): the pressure-
@@ -268,6 +268,8 @@ class Study:
         derived: ``{dotted key: expression}``.
         refine: ``{dotted key: value}`` of a failed point's second attempt (empty: none).
         refine_when: The second attempt is made when the failure reason contains one of these.
+        refine_min_stretch: ... and when the shell's smallest principal stretch at the failed
+            attempt's last good state is at least this (None: whatever it is).
         definition: The raw study table (stored in ``study.nc``).
     """
 
@@ -282,11 +284,31 @@ class Study:
     derived: dict[str, str] = field(default_factory=dict)
     refine: dict[str, Any] = field(default_factory=dict)
     refine_when: list[str] = field(default_factory=list)
+    refine_min_stretch: float | None = None
     definition: dict = field(default_factory=dict)
 
-    def refines(self, reason: str) -> bool:
-        """Whether a point that failed for ``reason`` gets its refined second attempt."""
+    def refines(self, reason: str, stretch: float | None = None) -> bool:
+        """Whether a point that failed for ``reason`` gets its refined second attempt.
+
+        ``stretch`` is the shell's smallest principal stretch at the failed attempt's last
+        good state (None: not known, e.g. no state was solved).
+        """
+        return self.refine_reason_matches(reason) and self.too_compressed_note(stretch) is None
+
+    def refine_reason_matches(self, reason: str) -> bool:
+        """Whether ``reason`` is one the study refines (``when``), whatever the stretch."""
         return bool(self.refine) and any(pattern in reason for pattern in self.refine_when)
+
+    def too_compressed_note(self, stretch: float | None) -> str | None:
+        """Why a failure compressed to ``stretch`` is not refined (None: it may be)."""
+        if self.refine_min_stretch is None or stretch is None or stretch >= self.refine_min_stretch:
+            return None
+        return (
+            f"not refined: the shell's smallest principal stretch at the last good state, "
+            f"{stretch:.3f}, is below study.refine.min_stretch = {self.refine_min_stretch:g} "
+            "(compressed far past the crease threshold, where the model without contact no "
+            "longer represents the surface on any mesh)"
+        )
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -444,7 +466,7 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         if not isinstance(text, str):
             raise SettingsError(f"study.derived.{key} must be an expression string")
         evaluate_expression(text, base, key)
-    refine, refine_when = _refine_table(table.get("refine", {}), base)
+    refine, refine_when, refine_min_stretch = _refine_table(table.get("refine", {}), base)
     qois = table.get("qois", default_qois())
     from workbench.actuator import QOI_KEYS
 
@@ -467,18 +489,21 @@ def load_study(path: str | Path, overrides: dict[str, Any] | None = None) -> Stu
         derived=derived,
         refine=refine,
         refine_when=refine_when,
+        refine_min_stretch=refine_min_stretch,
         definition=raw,
     )
 
 
-def _refine_table(table: dict, base: dict) -> tuple[dict[str, Any], list[str]]:
+def _refine_table(table: dict, base: dict) -> tuple[dict[str, Any], list[str], float | None]:
     """``[study.refine]``: the settings of a failed point's second attempt, and when to make it.
 
     ``set`` is a table of scene settings (keys the scene has), ``when`` a list of texts, one of
-    which the failure reason must contain (default ``[""]``: every failure).
+    which the failure reason must contain (default ``[""]``: every failure), ``min_stretch``
+    (optional, in (0, 1]) the smallest principal stretch of the shell at the failed attempt's
+    last good state below which it is not refined.
     """
     if not table:
-        return {}, []
+        return {}, [], None
     check_keys("study.refine", table, REFINE_KEYS)
     settings = flatten(table.get("set", {}))
     if not settings:
@@ -494,4 +519,7 @@ def _refine_table(table: dict, base: dict) -> tuple[dict[str, Any], list[str]]:
             f"study.refine.when = {when!r} must be a non-empty list of texts (parts of a "
             "failure reason, e.g. 'did not land')"
         )
-    return settings, list(when)
+    min_stretch = table.get("min_stretch")
+    if min_stretch is not None:
+        min_stretch = check_range("study.refine.min_stretch", min_stretch, 0.0, 1.0, low_open=True)
+    return settings, list(when), min_stretch

@@ -130,11 +130,14 @@ def _last_good_state(folder: Path) -> dict | None:
         if ds.sizes.get("step", 0) == 0:
             return None
         i = ds.sizes["step"] - 1
-        return {
+        state = {
             "step": int(i),
             "volume_change_mm3": float(ds["volume_change"][i]),
             "pressure_mbar": float(ds["pressure_mbar"][i]),
         }
+        if "min_principal_stretch" in ds:  # the solid's and the shell's (a study may refine on it)
+            state["min_principal_stretch"] = float(ds["min_principal_stretch"][i])
+        return state
 
 
 class _PointLog:
@@ -175,7 +178,9 @@ def run_point(
     such a failure (``[study.refine]``), the point is solved once more with the refined scene:
     the first attempt's files move to ``base/``, its status stays in ``status.json`` (marked
     ``refining``) until the second attempt's replaces it, so a sweep killed meanwhile resumes
-    with the second attempt. ``from_scratch``: rerun the first attempt even if one is on disk.
+    with the second attempt. A failure whose last good state is compressed below
+    ``study.refine.min_stretch`` is not refined; its reason says so. ``from_scratch``: rerun
+    the first attempt even if one is on disk.
     """
     folder = point_folder(out, point)
     base = None
@@ -189,7 +194,11 @@ def run_point(
     base = comm.bcast(base, root=0)
     if base is None:
         status = _attempt(point, point.scene, folder, comm, run_id)
-        if not (status["status"] == "failed" and _refines(study, point, status["reason"])):
+        if status["status"] == "failed" and study is not None and point.refined_scene is not None:
+            note = study.too_compressed_note(_stretch(status))
+            if note is not None and study.refine_reason_matches(status["reason"]):
+                status["reason"] += f"; {note}"
+        if not (status["status"] == "failed" and _refines(study, point, status)):
             if comm.rank == 0:
                 _atomic_json(folder / "status.json", status)
             return status
@@ -205,6 +214,7 @@ def run_point(
         "first_reason": base["reason"],
         "first_wall_time_s": base["wall_time_s"],
         "first_run": base.get("run"),
+        "first_last_good_state": base.get("last_good_state"),
     }
     status["wall_time_s"] += base["wall_time_s"]
     if comm.rank == 0:
@@ -212,8 +222,18 @@ def run_point(
     return status
 
 
-def _refines(study: Study | None, point: StudyPoint, reason: str) -> bool:
-    return study is not None and point.refined_scene is not None and study.refines(reason)
+def _stretch(status: dict) -> float | None:
+    """The shell's smallest principal stretch at a failed attempt's last good state, if known."""
+    return (status.get("last_good_state") or {}).get("min_principal_stretch")
+
+
+def _refines(study: Study | None, point: StudyPoint, first: dict) -> bool:
+    """Whether the study refines the point whose first attempt ended with status ``first``."""
+    return (
+        study is not None
+        and point.refined_scene is not None
+        and study.refines(first["reason"], _stretch(first))
+    )
 
 
 def _failed_first_attempt(folder: Path, point: StudyPoint, study: Study | None) -> dict | None:
@@ -222,7 +242,7 @@ def _failed_first_attempt(folder: Path, point: StudyPoint, study: Study | None) 
     status = json.loads(kept.read_text()) if kept.exists() else read_status(folder)
     if status is None or status["status"] != "failed" or "refined" in status:
         return None
-    return status if _refines(study, point, status["reason"]) else None
+    return status if _refines(study, point, status) else None
 
 
 def _keep_first_attempt(folder: Path) -> None:
@@ -514,9 +534,14 @@ def plan(study: Study, out: Path, retry_failed: bool = False):
             todo.append(p)
         elif status["status"] == "failed":
             refined = status.get("refined")
+            first = status
+            if refined is not None:
+                first = {
+                    "reason": refined["first_reason"],
+                    "last_good_state": refined.get("first_last_good_state"),
+                }
             if retry_failed or (
-                _refines(study, p, status["reason"] if refined is None else refined["first_reason"])
-                and (refined is None or refined["set"] != study.refine)
+                _refines(study, p, first) and (refined is None or refined["set"] != study.refine)
             ):
                 if not retry_failed:  # only the refined attempt is still to run
                     p.estimated_cost_s = coefficient * cost_model(p.refined_scene)
