@@ -198,10 +198,9 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir, 
     assert counts == {"ok": 1, "failed": 1, "invalid": 0, "pending": 0}
     failed = next(s for s in statuses(out) if s["status"] == "failed")
     assert "first volume step failed" in failed["reason"] and "refined" not in failed
-    assert (
-        "stretch at the last good state, 0.300, is below study.refine.min_stretch = 0.5"
-        in (failed["reason"])
-    )
+    note = "stretch at the last good state, 0.300, is below study.refine.min_stretch = 0.5"
+    assert note in failed["not_refined"] and note not in failed["reason"]
+    assert note in str(open_study(out)["reason"].values[0, 0])  # gathered after the reason
     assert not (out / "points" / failed["point_id"] / "base").exists()
     assert "to refine" not in dry_run(bounded, out, 1, 1)
 
@@ -228,6 +227,31 @@ def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path, jit_dir, 
     folder = out / "points" / refined["point_id"]
     assert json.loads((folder / "base" / "status.json").read_text())["status"] == "failed"
     assert (folder / "base" / "workbench.log").exists()
+    # Other refine settings on a finished sweep: a point that failed refined gets the new
+    # refined attempt, unless its first attempt's stretch (recorded; in a folder older than
+    # that record, read from base/results.nc) is below min_stretch. Planned only (dry run),
+    # the refined attempt's status made a failure here.
+    first_state = refined["refined"]["first_last_good_state"]
+    assert first_state["min_principal_stretch"] == 0.3
+    assert "not refined" not in refined["refined"]["first_reason"]
+    status_file = folder / "status.json"
+    recorded = status_file.read_text()
+    failed_refined = {**json.loads(recorded), "status": "failed", "reason": "did not land"}
+    status_file.write_text(json.dumps(failed_refined))
+    other = plain_text.replace("[axes]", refine.replace("= 15", "= 14") + "\n[axes]")
+    study_file.write_text(other)
+    assert "to refine" in dry_run(load_study(study_file), out, 1, 1)
+    study_file.write_text(other.replace("\n[axes]", "min_stretch = 0.5\n\n[axes]"))
+    assert "to refine" not in dry_run(load_study(study_file), out, 1, 1)
+    del failed_refined["refined"]["first_last_good_state"]
+    status_file.write_text(json.dumps(failed_refined))
+    assert "to refine" in dry_run(load_study(study_file), out, 1, 1)  # base/ at rest: 1.0
+    monkeypatch.setattr(
+        workbench.sweep, "_last_good_state", lambda f: compressed if f.name == "base" else None
+    )
+    assert "to refine" not in dry_run(load_study(study_file), out, 1, 1)
+    monkeypatch.undo()
+    status_file.write_text(recorded)
     # Nothing left to do: the refined attempt counts as done (no point runs again).
     runs = sorted(s["run"] for s in statuses(out))
     assert run_sweep(study, out, MPI.COMM_SELF, progress=False, jit_cache_dir=jit_dir) == counts

@@ -301,13 +301,15 @@ class Study:
 
     def too_compressed_note(self, stretch: float | None) -> str | None:
         """Why a failure compressed to ``stretch`` is not refined (None: it may be)."""
-        if self.refine_min_stretch is None or stretch is None or stretch >= self.refine_min_stretch:
+        bound = self.refine_min_stretch
+        if bound is None or stretch is None or not math.isfinite(stretch) or stretch >= bound:
             return None
+        from workbench.actuator import CREASE_STRETCH
+
         return (
             f"not refined: the shell's smallest principal stretch at the last good state, "
-            f"{stretch:.3f}, is below study.refine.min_stretch = {self.refine_min_stretch:g} "
-            "(compressed far past the crease threshold, where the model without contact no "
-            "longer represents the surface on any mesh)"
+            f"{stretch:.3f}, is below study.refine.min_stretch = {bound:g} (the plane-strain "
+            f"crease threshold of a neo-Hookean surface: {CREASE_STRETCH})"
         )
 
     @property

@@ -135,7 +135,7 @@ def _last_good_state(folder: Path) -> dict | None:
             "volume_change_mm3": float(ds["volume_change"][i]),
             "pressure_mbar": float(ds["pressure_mbar"][i]),
         }
-        if "min_principal_stretch" in ds:  # the solid's and the shell's (a study may refine on it)
+        if "min_principal_stretch" in ds:  # the actuator scene's (a study may refine on it)
             state["min_principal_stretch"] = float(ds["min_principal_stretch"][i])
         return state
 
@@ -197,7 +197,7 @@ def run_point(
         if status["status"] == "failed" and study is not None and point.refined_scene is not None:
             note = study.too_compressed_note(_stretch(status))
             if note is not None and study.refine_reason_matches(status["reason"]):
-                status["reason"] += f"; {note}"
+                status["not_refined"] = note  # shown after the reason (shown_reason)
         if not (status["status"] == "failed" and _refines(study, point, status)):
             if comm.rank == 0:
                 _atomic_json(folder / "status.json", status)
@@ -222,17 +222,35 @@ def run_point(
     return status
 
 
-def _stretch(status: dict) -> float | None:
-    """The shell's smallest principal stretch at a failed attempt's last good state, if known."""
-    return (status.get("last_good_state") or {}).get("min_principal_stretch")
+def shown_reason(status: dict) -> str:
+    """A point's failure reason as logged and gathered, with why it was not refined if so."""
+    note = status.get("not_refined")
+    return f"{status.get('reason', '')}; {note}" if note else status.get("reason", "")
 
 
-def _refines(study: Study | None, point: StudyPoint, first: dict) -> bool:
-    """Whether the study refines the point whose first attempt ended with status ``first``."""
+def _stretch(status: dict, results: Path | None = None) -> float | None:
+    """The shell's smallest principal stretch at a failed attempt's last good state, if known.
+
+    A status written before it was recorded gets it from the attempt's ``results`` folder.
+    """
+    state = status.get("last_good_state") or {}
+    if "min_principal_stretch" not in state and results is not None:
+        state = _last_good_state(results) or {}
+    return state.get("min_principal_stretch")
+
+
+def _refines(
+    study: Study | None, point: StudyPoint, first: dict, results: Path | None = None
+) -> bool:
+    """Whether the study refines the point whose first attempt ended with status ``first``.
+
+    ``results``: the first attempt's folder (its results.nc), for a status that predates the
+    stretch's record.
+    """
     return (
         study is not None
         and point.refined_scene is not None
-        and study.refines(first["reason"], _stretch(first))
+        and study.refines(first["reason"], _stretch(first, results))
     )
 
 
@@ -242,7 +260,9 @@ def _failed_first_attempt(folder: Path, point: StudyPoint, study: Study | None) 
     status = json.loads(kept.read_text()) if kept.exists() else read_status(folder)
     if status is None or status["status"] != "failed" or "refined" in status:
         return None
-    return status if _refines(study, point, status) else None
+    return (
+        status if _refines(study, point, status, kept.parent if kept.exists() else folder) else None
+    )
 
 
 def _keep_first_attempt(folder: Path) -> None:
@@ -357,7 +377,7 @@ def gather(study: Study, points: list[StudyPoint], out: Path):
             counts["pending"] += 1
             continue
         text["status"][i] = status["status"]
-        text["reason"][i] = status.get("reason", "")
+        text["reason"][i] = shown_reason(status)
         counts[status["status"]] += 1
         ints["ranks"][i] = status.get("ranks", 0)
         ints["refined"][i] = int("refined" in status)
@@ -483,7 +503,7 @@ class _Monitor(threading.Thread):
             values = ", ".join(f"{k} = {v:g}" for k, v in p.values.items())
             msg = f"point {pid} ({values}): {status['status']}, {status['wall_time_s']:.1f} s"
             if status["reason"]:
-                msg += f" - {status['reason']}"
+                msg += f" - {shown_reason(status)}"
             SWEEP_LOGGER.info(msg)
             self.bar.update(1)
         claims = self.out / ".claims" / self.run_id
@@ -529,19 +549,22 @@ def plan(study: Study, out: Path, retry_failed: bool = False):
     for p in points:
         if p.invalid:
             continue
-        status = read_status(point_folder(out, p))
+        folder = point_folder(out, p)
+        status = read_status(folder)
         if status is None or status.get("refining"):
             todo.append(p)
         elif status["status"] == "failed":
             refined = status.get("refined")
-            first = status
+            first, results = status, folder
             if refined is not None:
                 first = {
                     "reason": refined["first_reason"],
                     "last_good_state": refined.get("first_last_good_state"),
                 }
+                results = folder / "base"
             if retry_failed or (
-                _refines(study, p, first) and (refined is None or refined["set"] != study.refine)
+                _refines(study, p, first, results)
+                and (refined is None or refined["set"] != study.refine)
             ):
                 if not retry_failed:  # only the refined attempt is still to run
                     p.estimated_cost_s = coefficient * cost_model(p.refined_scene)
