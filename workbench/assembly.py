@@ -121,8 +121,8 @@ class PositionedAssembler:
         ffi = self._lib.ffi
         cpp_form, ufcx = form._cpp_object, form.ufcx_form
         mesh = space.mesh
-        self._x = np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
-        self._x_dofmap = np.ascontiguousarray(mesh.geometry.dofmaps[0], dtype=np.int32)
+        x = np.ascontiguousarray(mesh.geometry.x, dtype=np.float64)
+        x_dofmap = np.ascontiguousarray(mesh.geometry.dofmaps[0], dtype=np.int32)
         bs = space.dofmap.index_map_bs
         imap = space.dofmap.index_map
         n_local = (imap.size_local + imap.num_ghosts) * bs
@@ -135,7 +135,7 @@ class PositionedAssembler:
         # One entry per integral: (type, its index among the type's coefficient packs,
         # cells, local facets or None, kernel address); ufcx lists cell integrals first,
         # then exterior facets (form_integral_offsets).
-        self._integrals = []
+        integrals = []
         for slot, kind in enumerate((self.CELL, self.EXTERIOR_FACET)):
             for i in range(cpp_form.num_integrals(kind, 0)):
                 kernel = ufcx.form_integrals[ufcx.form_integral_offsets[slot] + i]
@@ -146,10 +146,10 @@ class PositionedAssembler:
                 else:
                     cells = np.ascontiguousarray(domain[:, 0], dtype=np.int32)
                     facets = np.ascontiguousarray(domain[:, 1], dtype=np.int32)
-                self._integrals.append((kind, i, cells, facets, address))
+                integrals.append((kind, i, cells, facets, address))
         # This rank's CSR over local rows (owned + ghost) from every entity's cell dofs:
         # key = row * n_local + column, sorted.
-        entity_dofs = [cell_dofs[cells].astype(np.int64) for _, _, cells, _, _ in self._integrals]
+        entity_dofs = [cell_dofs[cells].astype(np.int64) for _, _, cells, _, _ in integrals]
         keys = [(d[:, :, None] * n_local + d[:, None, :]).reshape(len(d), -1) for d in entity_dofs]
         pattern = np.sort(np.concatenate([k.ravel() for k in keys]))
         pattern = pattern[np.concatenate([[True], pattern[1:] != pattern[:-1]])]
@@ -158,27 +158,27 @@ class PositionedAssembler:
         self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
         self._indices = columns.astype(PETSc.IntType)
         positions = [np.searchsorted(pattern, k).astype(np.int32) for k in keys]
-        self._positions = {False: positions}
+        positions = {False: positions}
         # With the conditions: their rows and columns left out, 1 on the owned diagonals.
         constrained = np.zeros(n_local, dtype=bool)
         for bc in bcs:
             constrained[bc.dof_indices()[0]] = True
         with_bcs = []
-        for p, d in zip(positions, entity_dofs, strict=True):
+        for p, d in zip(positions[False], entity_dofs, strict=True):
             skip = constrained[d]
             q = p.copy()
             q[(skip[:, :, None] | skip[:, None, :]).reshape(len(d), -1)] = -1
             with_bcs.append(q)
-        self._positions[True] = with_bcs
+        positions[True] = with_bcs
         owned = np.flatnonzero(constrained[: imap.size_local * bs])
         self._diagonal = np.searchsorted(pattern, owned.astype(np.int64) * (n_local + 1))
         self._none = np.zeros(1)  # a valid pointer for an empty coefficient or constant pack
-        self._ffi = ffi
-        # The C arguments that do not change between assemblies (the arrays are held above).
+        # The C arguments that do not change between assemblies (each from_buffer pointer
+        # keeps its array alive).
         self._geometry = (
-            ffi.from_buffer("double[]", self._x),
-            ffi.from_buffer("int32_t[]", self._x_dofmap),
-            self._x_dofmap.shape[1],
+            ffi.from_buffer("double[]", x),
+            ffi.from_buffer("int32_t[]", x_dofmap),
+            x_dofmap.shape[1],
         )
         self._calls = {
             flag: [
@@ -191,7 +191,7 @@ class PositionedAssembler:
                     ffi.from_buffer("int32_t[]", pos),
                 )
                 for (kind, i, cells, facets, address), pos in zip(
-                    self._integrals, self._positions[flag], strict=True
+                    integrals, positions[flag], strict=True
                 )
             ]
             for flag in (False, True)
@@ -224,7 +224,7 @@ class PositionedAssembler:
         Returns:
             The values (``out`` if given).
         """
-        ffi = self._ffi
+        ffi = self._lib.ffi
         if out is None:
             values = np.zeros(len(self._indices))
         else:

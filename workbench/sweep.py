@@ -179,8 +179,8 @@ def run_point(
     the first attempt's files move to ``base/``, its status stays in ``status.json`` (marked
     ``refining``) until the second attempt's replaces it, so a sweep killed meanwhile resumes
     with the second attempt. A failure whose last good state is compressed below
-    ``study.refine.min_stretch`` is not refined; its reason says so. ``from_scratch``: rerun
-    the first attempt even if one is on disk.
+    ``study.refine.min_stretch`` is not refined; its status says why (``not_refined``).
+    ``from_scratch``: rerun the first attempt even if one is on disk.
     """
     folder = point_folder(out, point)
     base = None
@@ -257,12 +257,13 @@ def _refines(
 def _failed_first_attempt(folder: Path, point: StudyPoint, study: Study | None) -> dict | None:
     """The status of a point's failed first attempt still to be refined, if one is on disk."""
     kept = folder / "base" / "status.json"
-    status = json.loads(kept.read_text()) if kept.exists() else read_status(folder)
+    if kept.exists():
+        source, status = kept.parent, json.loads(kept.read_text())
+    else:
+        source, status = folder, read_status(folder)
     if status is None or status["status"] != "failed" or "refined" in status:
         return None
-    return (
-        status if _refines(study, point, status, kept.parent if kept.exists() else folder) else None
-    )
+    return status if _refines(study, point, status, source) else None
 
 
 def _keep_first_attempt(folder: Path) -> None:
