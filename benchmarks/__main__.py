@@ -7,6 +7,7 @@ import workbench  # noqa: F401  (dolfinx_solver first)
 BENCHMARKS = {
     "sphere": "benchmarks.sphere",
     "actuator": "benchmarks.actuator",
+    "cycle": "benchmarks.cycle",
     "sweep": "benchmarks.sweep",
     "thickness": "benchmarks.thickness",
     "factorisation": "benchmarks.factorisation",
