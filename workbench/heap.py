@@ -1,11 +1,11 @@
 """Freed memory kept in the process's heap (glibc's malloc), so big blocks are not faulted in again.
 
-MUMPS allocates its factors afresh for every numeric factorisation (about 100 MB per rank for
-the default actuator on 2 ranks). glibc serves a block that large with ``mmap`` and gives it
-back to the kernel at ``free``, so every factorisation page-faulted its whole storage in again
-and the kernel zeroed each page: 34.5 s of system time in a 131.5 s default cycle (2 ranks,
-session 27). With ``mmap`` off for ``malloc`` and the heap's top never trimmed, a freed block
-is reused as it stands: 13.4 s of system time, the cycle 112.0 s, the same states (README,
+MUMPS allocates its factors afresh for every numeric factorisation (11,818 pages of 4 kB, 46 MB,
+per rank for the default actuator on 2 ranks). glibc serves a block that large with ``mmap`` and
+gives it back to the kernel at ``free``, so every factorisation page-faulted its whole storage
+in again and the kernel zeroed each page: 34.5 s of system time in a 131.5 s default cycle (2
+ranks, session 27). With ``mmap`` off for ``malloc`` and the heap's top never trimmed, a freed
+block is reused as it stands: 13.4 s of system time, the cycle 112.0 s, the same states (README,
 "Speed: the actuator scene"). The price: the process keeps its peak heap until it exits, which
 is its peak memory anyway.
 
