@@ -6,8 +6,8 @@ gives it back to the kernel at ``free``, so every factorisation page-faulted its
 in again and the kernel zeroed each page: 34.5 s of system time in a 131.5 s default cycle (2
 ranks, session 27). With ``mmap`` off for ``malloc`` and the heap's top never trimmed, a freed
 block is reused as it stands: 13.4 s of system time, the cycle 112.0 s, the same states (README,
-"Speed: the actuator scene"). The price: the process keeps its peak heap until it exits, which
-is its peak memory anyway.
+"Speed: the actuator scene"). The price: freed blocks stay in the process (fragments included):
+peak resident memory +10 % on a 1-rank map point (611 against 555 MB).
 
 :func:`keep_freed_memory` is called once, when :mod:`workbench` is imported. It does nothing
 where the C library is not glibc, where the user set glibc's own ``MALLOC_*`` variables, or
