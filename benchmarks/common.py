@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import platform
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +44,12 @@ class EventClock:
         )
         self.triangular_solve = end["MatSolve"] - self._start["MatSolve"]
         return False
+
+
+def workbench_command(ranks: int, *args: str) -> list[str]:
+    """``mpirun -n RANKS python -m workbench ARGS`` with the venv's own ``mpirun`` and Python."""
+    mpirun = Path(sys.executable).with_name("mpirun")
+    return [str(mpirun), "-n", str(ranks), sys.executable, "-m", "workbench", *args]
 
 
 def machine() -> dict:

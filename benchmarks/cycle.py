@@ -18,11 +18,10 @@ import os
 import resource
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-from benchmarks.common import machine, table, write_json
+from benchmarks.common import machine, table, workbench_command, write_json
 from workbench.actuator import QOI_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,8 +39,7 @@ def children_system_time() -> float:
 def run_cycle(label: str, heap: str, ranks: int) -> dict:
     """One ``workbench run`` of the default scene; its row (times in s)."""
     out = OUT / label
-    mpirun = Path(sys.executable).with_name("mpirun")
-    cmd = [str(mpirun), "-n", str(ranks), sys.executable, "-m", "workbench", "run", str(SCENE)]
+    cmd = workbench_command(ranks, "run", str(SCENE))
     for item in SETTINGS:
         cmd += ["--set", item]
     cmd += ["--out", str(out)]

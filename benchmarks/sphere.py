@@ -20,7 +20,14 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from benchmarks.common import EventClock, machine, start_petsc_log, table, write_json
+from benchmarks.common import (
+    EventClock,
+    machine,
+    start_petsc_log,
+    table,
+    workbench_command,
+    write_json,
+)
 from workbench import problem as problem_module
 from workbench.stepping import StepSettings
 from workbench.verify_sphere import SphereCase, run_sphere
@@ -110,13 +117,8 @@ def two_ranks() -> dict:
     """The default case under mpirun -n 2, against the 1-rank run of the same case."""
     out = Path(tempfile.mkdtemp(prefix="wb-bench-"))
     args = [f"--set=sphere.{k}={v}" for k, v in DEFAULT.items() if k != "formulation"]
-    cmd = [
-        str(Path(sys.executable).parent / "mpirun"),
-        "-n",
-        "2",
-        sys.executable,
-        "-m",
-        "workbench",
+    cmd = workbench_command(
+        2,
         "verify",
         "sphere",
         "--formulation",
@@ -125,7 +127,7 @@ def two_ranks() -> dict:
         "--out",
         str(out),
         *args,
-    ]
+    )
     subprocess.run(cmd, check=True, capture_output=True, cwd=REPO)
     two = json.loads((out / "sphere.json").read_text())
     one = run_sphere(MPI.COMM_SELF, SphereCase(**DEFAULT), show_progress=False)

@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import RESULTS, machine, table, write_json
+from benchmarks.common import RESULTS, machine, table, workbench_command, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / "studies" / "eccentricity_thickness.toml"
@@ -36,8 +35,7 @@ def main() -> dict:
     ranks = int(os.environ.get("WB_SWEEP_RANKS", "2"))
     extra = os.environ.get("WB_SWEEP_SET", "").split()
     out = RESULTS / f"sweep-{study.stem}"
-    mpirun = Path(sys.executable).with_name("mpirun")
-    cmd = [str(mpirun), "-n", str(ranks), sys.executable, "-m", "workbench", "sweep", str(study)]
+    cmd = workbench_command(ranks, "sweep", str(study))
     if os.environ.get("WB_SWEEP_TIMEOUT"):
         cmd = ["timeout", "-s", "TERM", os.environ["WB_SWEEP_TIMEOUT"], *cmd]
     cmd += ["--out", str(out), "--ranks-per-point", "1", "--no-progress"]
