@@ -45,6 +45,7 @@ def test_reference_scene_resolves():
         ("cycle.retrace=1", "cycle.retrace must be true or false"),
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
+        ("stability.mirror_stride=0", "stability.mirror_stride = 0 is outside the valid range"),
     ],
 )
 def test_bad_values_are_named(override, message):
@@ -59,12 +60,22 @@ def test_optional_settings_have_their_defaults_and_can_be_set():
     assert s.cycle.relaxation.fold_kick == 0.1
     assert s.cycle.relaxation.fold_overshoot == 0.1
     assert s.cycle.retrace is True
+    assert s.mirror_stride == 2
     s = ActuatorSettings.from_scene(
-        load_scene(SCENE, ["snap.fold_kick=0.05", "snap.fold_overshoot=0.0", "cycle.retrace=false"])
+        load_scene(
+            SCENE,
+            [
+                "snap.fold_kick=0.05",
+                "snap.fold_overshoot=0.0",
+                "cycle.retrace=false",
+                "stability.mirror_stride=1",
+            ],
+        )
     )
     assert s.cycle.relaxation.fold_kick == 0.05
     assert s.cycle.relaxation.fold_overshoot == 0.0
     assert s.cycle.retrace is False
+    assert s.mirror_stride == 1
 
 
 def test_device_method_and_branching_need_the_inertia_count():

@@ -259,3 +259,69 @@ def test_the_step_energy_check_tells_a_jump_between_branches_from_a_step_along_o
         )
 
     assert step(near_fold(v_f - d), near_fold(v_f - 0.3 * d)) is None
+
+
+class CountsAlongAPath:
+    """A stand-in antisymmetric probe: the count at recorded state i is ``counts[i]``.
+
+    The source problem's state array holds its index, as the real one holds the field.
+    """
+
+    def __init__(self, counts):
+        self.counts = counts
+        self.factorised = []  # the states factorised, in order
+        self.source = type("Source", (), {})()
+        self.source.state = type("State", (), {})()
+        self.source.state.x = type("X", (), {})()
+        self.source.pressure = type("P", (), {"value": 0.0})()
+
+    def at(self, index: int):
+        self.source.state.x.array = np.array([float(index)])
+        self.source.pressure.value = 1e-3 * index
+
+    def negative_pivots(self, field_block=None):
+        return self.count_at(self.source.state.x.array, float(self.source.pressure.value))
+
+    def count_at(self, values, pressure):
+        index = int(values[0])
+        assert pressure == pytest.approx(1e-3 * index)  # the state's own pressure
+        self.factorised.append(index)
+        return self.counts[index]
+
+
+def run_schedule(counts, stride):
+    """Record a path with the counts through MirrorSchedule: the records and the probe."""
+    from workbench.stability import MirrorSchedule
+
+    probe, records = CountsAlongAPath(counts), []
+    schedule = MirrorSchedule(probe, records, stride)
+    for index in range(len(counts)):
+        probe.at(index)
+        count, counted = schedule.count(index)
+        records.append({"antisymmetric_negative_pivots": count, "antisymmetric_counted": counted})
+    schedule.finish()
+    return records, probe
+
+
+def test_mirror_schedule_finds_the_unstable_window_exactly():
+    # The reference cycle's pattern (71 states; n0 = 1779, one antisymmetric mode unstable at
+    # states 41-44): every other state is factorised, plus the two states next to the
+    # changes; the counts of all states are the exact ones.
+    counts = [1779] * 41 + [1780] * 4 + [1779] * 26
+    records, probe = run_schedule(counts, stride=2)
+    assert [r["antisymmetric_negative_pivots"] for r in records] == counts
+    assert probe.factorised == [*range(0, 43, 2), 41, 44, 46, 45, *range(48, 71, 2)]
+    counted = [i for i, r in enumerate(records) if r["antisymmetric_counted"]]
+    assert counted == sorted(probe.factorised) and len(counted) == 38
+    # A last skipped state is counted at the end; stride 1 counts every state.
+    records, probe = run_schedule([0, 0, 0, 0, 1], stride=3)
+    assert probe.factorised == [0, 3, 4] and records[4]["antisymmetric_counted"] == 1
+    assert [r["antisymmetric_negative_pivots"] for r in records] == [0, 0, 0, 0, 1]
+    records, probe = run_schedule([0, 0, 1, 1, 1], stride=3)  # a change: both filled in
+    assert probe.factorised == [0, 3, 1, 2, 4]
+    assert [r["antisymmetric_negative_pivots"] for r in records] == [0, 0, 1, 1, 1]
+    records, probe = run_schedule(counts, stride=1)
+    assert probe.factorised == list(range(71))
+    # What it cannot see: a mode unstable at one skipped state only (documented).
+    records, _ = run_schedule([0, 1, 0], stride=2)
+    assert [r["antisymmetric_negative_pivots"] for r in records] == [0, 0, 0]

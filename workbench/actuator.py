@@ -58,6 +58,7 @@ from workbench.shell import ShellCavityProblem
 from workbench.stability import (
     AntisymmetricProbe,
     InertiaProbe,
+    MirrorSchedule,
     assemble_unconstrained,
     classify,
 )
@@ -136,6 +137,9 @@ class ActuatorSettings:
         mirror_follow: Half model, device method: step the mirrored full model wherever an
             antisymmetric mode is unstable (``stability.mirror = "follow"``,
             :class:`workbench.mirror.MirrorFollower`).
+        mirror_stride: The check factorises at every this many states, and at every state
+            between two whose counts differ (:class:`workbench.stability.MirrorSchedule`);
+            the follower counts every state.
         dynamics: The optional dynamic flux cycle (``[dynamics]``, :mod:`workbench.dynamics`).
         branching: Branch switching at bifurcations (``[branching]``,
             :mod:`workbench.branching`); needs the stability probe.
@@ -165,6 +169,7 @@ class ActuatorSettings:
     stability: bool = True
     mirror_check: bool = True
     mirror_follow: bool = False
+    mirror_stride: int = 2
     dynamics: DynamicSettings = field(default_factory=DynamicSettings)
     branching: BranchSettings = field(default_factory=BranchSettings)
     cycle: CycleSettings = field(default_factory=CycleSettings)
@@ -267,7 +272,7 @@ class ActuatorSettings:
         fidelity = scene.get("fidelity", {})
         check_keys("fidelity", fidelity, ["error_estimate", "coarse_factor"])
         stability = scene.get("stability", {})
-        check_keys("stability", stability, ["inertia", "mirror"])
+        check_keys("stability", stability, ["inertia", "mirror", "mirror_stride"])
         mirror = stability.get("mirror", True)
         if mirror not in (True, False, "follow"):
             raise SettingsError(
@@ -339,6 +344,9 @@ class ActuatorSettings:
             stability=bool(stability.get("inertia", True)),
             mirror_check=mirror in (True, "follow"),
             mirror_follow=mirror == "follow" and variant == "half",
+            mirror_stride=int(
+                check_range("stability.mirror_stride", stability.get("mirror_stride", 2), 1, 100)
+            ),
             dynamics=DynamicSettings.from_dict(scene.get("dynamics", {})),
             branching=BranchSettings.from_dict(
                 scene.get("branching", {}), stability=bool(stability.get("inertia", True))
@@ -703,6 +711,7 @@ def trace(
         writer = VTXWriter(comm, str(out / "displacement.bp"), [model.u], engine="BP4")
     gas = (settings.dead_volume, settings.p_atm)
     probes = []  # (probe, its matrix block) of each model, destroyed at the end
+    schedules = []  # the antisymmetric probe's schedule of each half model
 
     def recorder(m: ActuatorModel, shift: dict | None = None, mirror_map=None):
         """The ``observe`` of model ``m``: one record per state (index, negative pivots).
@@ -714,10 +723,14 @@ def trace(
         probe = InertiaProbe(m.problem) if settings.stability else None
         block = probe.matrix.duplicate() if probe is not None else None
         probes.append((probe, block))
-        mirror_probe = None
+        mirror_probe = mirror_schedule = None
         if m.mirror_problem is not None:
             mirror_probe = AntisymmetricProbe(m.problem, m.mirror_problem)
             probes.append((mirror_probe, None))
+            # The follower hands over at the first unstable state: it counts every one.
+            stride = 1 if settings.mirror_follow else settings.mirror_stride
+            mirror_schedule = MirrorSchedule(mirror_probe, records, stride)
+            schedules.append(mirror_schedule)
         shift = {} if shift is None else shift
 
         def observe(problem, point) -> tuple[int, int]:
@@ -726,12 +739,14 @@ def trace(
             lam_min, lam_at = m.min_principal_stretch()
             t_probe = time.perf_counter()
             n_neg = n_anti = -1
+            counted = 0
             device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
             if probe is not None:
                 # One assembly of K per state (with the mirror probe, or where the probe
                 # factorises); each probe applies its own Dirichlet rows and border.
                 field_block = None
-                if mirror_probe is not None:
+                anti_here = mirror_probe is not None and mirror_schedule.due(len(records))
+                if anti_here:
                     field_block = assemble_unconstrained(problem, block)
                 n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
                 if n_neg is None:  # the Newton solver's LDL^T, where it stands for the state
@@ -744,7 +759,7 @@ def trace(
                     probe.note_recorded(n_neg)
                 n_neg += shift.get(device, 0)
                 if mirror_probe is not None:
-                    n_anti = mirror_probe.negative_pivots(field_block)
+                    n_anti, counted = mirror_schedule.count(len(records), field_block)
             timing["stability"] += time.perf_counter() - t_probe
             jacobians = sum(mm.problem.system.timings.jacobians for mm in models)
             records.append(
@@ -752,6 +767,8 @@ def trace(
                     "negative_pivots": n_neg,
                     # -1: not counted (no mirror probe, or a state of the full model)
                     "antisymmetric_negative_pivots": n_anti,
+                    # 1: factorised at this state; 0: its neighbours' (MirrorSchedule)
+                    "antisymmetric_counted": int(counted),
                     "full_model": int(m is not model),
                     "device": DEVICE_CODES[point.device],
                     "cavity_volume": point.volume,
@@ -819,6 +836,10 @@ def trace(
         )
     else:
         outcome = _trace_path(comm, settings, model, probe, observe, records, show_progress)
+    t_probe = time.perf_counter()
+    for schedule in schedules:
+        schedule.finish()  # the last state, if it was skipped
+    timing["stability"] += time.perf_counter() - t_probe
     t_path = time.perf_counter() - t0
     if writer is not None:
         writer.close()

@@ -359,11 +359,20 @@ class AntisymmetricProbe(InertiaProbe):
     def negative_pivots(self, field_block: PETSc.Mat | None = None, device=None, gas=None) -> int:
         if field_block is not None:  # the same K, other Dirichlet rows (same space and state)
             return super().negative_pivots(field_block, "antisymmetric")
-        mirror, src = self.problem, self.source
-        mirror.state.x.array[:] = src.state.x.array
+        src = self.source
+        return self.count_at(src.state.x.array, float(src.pressure.value))
+
+    def count_at(self, values: np.ndarray, pressure: float) -> int:
+        """The count at a state of the source problem given by its field array and pressure.
+
+        ``values``: this rank's array of the source's state function, ghosts included (as
+        ``problem.state.x.array``); ``pressure`` in MPa. Collective.
+        """
+        mirror = self.problem
+        mirror.state.x.array[:] = values
         mirror.state.x.scatter_forward()
-        mirror.pressure.value = src.pressure.value
-        mirror.control = FrozenPressure(target=float(src.pressure.value))
+        mirror.pressure.value = pressure
+        mirror.control = FrozenPressure(target=pressure)
         A = self.matrix
         A.zeroEntries()
         mirror.invalidate()
@@ -373,6 +382,71 @@ class AntisymmetricProbe(InertiaProbe):
     def _add_border(self, A: PETSc.Mat, device=None, gas=None) -> None:
         super()._add_border(A, "pressure")  # the pressure frozen and decoupled
         return None  # no path tangent: not the path's own matrix
+
+
+class MirrorSchedule:
+    """The antisymmetric probe at every ``stride``-th recorded state, filled in around changes.
+
+    The count of a state between two counted ones is taken as theirs where they agree (it is
+    recorded as not counted, ``antisymmetric_counted`` = 0); where they differ, every state
+    between them is counted, so the first state at which an antisymmetric mode is unstable,
+    and the first at which none is again, are found exactly. What this misses: a mode
+    unstable at fewer than ``stride`` consecutive states that all lie between two counted
+    ones with equal counts. ``stride = 1`` counts every state.
+
+    Args:
+        probe: The :class:`AntisymmetricProbe`.
+        records: The run's per-state records, patched in place (keys
+            ``antisymmetric_negative_pivots``, ``antisymmetric_counted``).
+        stride: Count at most every this many states.
+    """
+
+    def __init__(self, probe: AntisymmetricProbe, records: list, stride: int = 1):
+        self.probe = probe
+        self.records = records
+        self.stride = int(stride)
+        self._last: tuple[int, int] | None = None  # (index, count) of the last counted state
+        self._skipped: list[tuple[int, np.ndarray, float]] = []  # (index, values, p) since
+
+    def due(self, index: int) -> bool:
+        """Whether the state to be recorded as ``index`` is factorised (every ``stride``-th)."""
+        return self._last is None or index - self._last[0] >= self.stride
+
+    def count(self, index: int, field_block: PETSc.Mat | None = None) -> tuple[int, bool]:
+        """The count of the state being recorded as ``index`` and whether it was factorised.
+
+        Collective. ``field_block`` as for :meth:`AntisymmetricProbe.negative_pivots`.
+        """
+        if not self.due(index):
+            src = self.probe.source
+            self._skipped.append((index, src.state.x.array.copy(), float(src.pressure.value)))
+            return self._last[1], False
+        count = self.probe.negative_pivots(field_block)
+        self._fill_in(count)
+        self._last = (index, count)
+        return count, True
+
+    def finish(self) -> None:
+        """Count the last recorded state if it was skipped (collective; after the trace)."""
+        if not self._skipped:
+            return
+        index, values, pressure = self._skipped.pop()
+        count = self.probe.count_at(values, pressure)
+        self._fill_in(count)
+        self._last = (index, count)
+        self._set(index, count)
+
+    def _fill_in(self, count: int) -> None:
+        """Count the skipped states if ``count`` differs from the last counted state's."""
+        skipped, self._skipped = self._skipped, []
+        if self._last is None or count == self._last[1]:
+            return  # equal at both ends: the skipped states keep that count
+        for index, values, pressure in skipped:
+            self._set(index, self.probe.count_at(values, pressure))
+
+    def _set(self, index: int, count: int) -> None:
+        self.records[index]["antisymmetric_negative_pivots"] = count
+        self.records[index]["antisymmetric_counted"] = 1
 
 
 def assemble_unconstrained(problem, matrix: PETSc.Mat) -> PETSc.Mat:
