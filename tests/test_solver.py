@@ -410,7 +410,7 @@ def test_fail_fast_stops_a_creeping_newton_at_twice_the_budget():
     # anyway; their states took 40 and 33 LUs, with the cap 14 and 11).
     from petsc4py import PETSc
 
-    reasons, _ = run_convergence_test([0.5**its * 1e-3 for its in range(12)], all_fresh=True)
+    reasons = run_convergence_test([0.5**its * 1e-3 for its in range(12)], all_fresh=True)
     iterating = PETSc.SNES.ConvergedReason.ITERATING
     assert reasons[:10] == [iterating] * 10  # the test of iteration k sees k Jacobians
     assert reasons[10] == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
@@ -421,18 +421,17 @@ def run_convergence_test(
 ):
     """The solver's convergence test on a residual history (full steps, Jacobian reuse 0.5).
 
-    Returns the reason after each norm (the test is not called past a stop) and whether the
-    stagnation rule stopped it. The Jacobian of an iteration is fresh where the chord rule
-    says so (the residual did not halve), as the Jacobian callback decides, or always.
+    Returns the reason after each norm (the test is not called past a stop). The Jacobian of
+    an iteration is fresh where the chord rule says so (the residual did not halve), as the
+    Jacobian callback decides, or always.
     """
     from petsc4py import PETSc
 
     from workbench.bordered import BorderedSystem
 
     system = SimpleNamespace(
-        _norms=[], _steps=[], _fresh=[], _stagnated=False, max_jacobians=max_jacobians,
-        reuse_ratio=0.5,
-    )  # fmt: skip
+        _norms=[], _steps=[], _fresh=[], max_jacobians=max_jacobians, reuse_ratio=0.5
+    )
     system._keep_jacobian = lambda: BorderedSystem._keep_jacobian(system)
     snes = SimpleNamespace(
         getTolerances=lambda: (1e-10, 1e-12, 0.0, 60), getDivergenceTolerance=lambda: divtol
@@ -444,28 +443,7 @@ def run_convergence_test(
         if reason != PETSc.SNES.ConvergedReason.ITERATING:
             break
         system._fresh.append(all_fresh or not system._keep_jacobian())  # this iteration's
-    return reasons, system._stagnated
-
-
-def test_fail_fast_stops_newton_without_decrease_at_its_third_jacobian():
-    # A failing pseudo-time step of the reference cycle: two fresh Jacobians (and a chord
-    # iteration) left the residual 70x above the first one, so the third is not built (it
-    # went on for 2 more and failed). Converged solves were at most 0.32 ||F_0|| there (83
-    # of them, README); the rule stops at ||F|| >= ||F_0|| exactly.
-    from petsc4py import PETSc
-
-    diverged = PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
-    converged = PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
-    reasons, stagnated = run_convergence_test([2.8e-2, 1.0e-2, 3.1e-2, 2.0, 8.7e-2])
-    assert reasons[-1] == diverged and len(reasons) == 4 and stagnated  # at 2.0
-    # Fresh Jacobians at 1.0 and 0.9 (0.9 did not halve it), the third due at the last norm:
-    reasons, stagnated = run_convergence_test([1.0, 0.9, 1.0, 1e-13])
-    assert reasons[-1] == diverged and len(reasons) == 3 and stagnated
-    reasons, stagnated = run_convergence_test([1.0, 0.9, 0.99, 1e-13])
-    assert reasons[-1] == converged and not stagnated
-    # Without a Jacobian budget (fail-fast off) the rule is off too.
-    reasons, stagnated = run_convergence_test([1.0, 0.9, 1.0, 1e-13], max_jacobians=0)
-    assert reasons[-1] == converged and not stagnated
+    return reasons
 
 
 def test_a_residual_past_the_divergence_tolerance_stops_newton():
@@ -473,11 +451,11 @@ def test_a_residual_past_the_divergence_tolerance_stops_newton():
     # solve went from 1.3 to 2.5e4 in two iterations, then on to 1e11.
     from petsc4py import PETSc
 
-    reasons, _ = run_convergence_test([1.3, 0.29, 2.5e4, 2.3e6])
+    reasons = run_convergence_test([1.3, 0.29, 2.5e4, 2.3e6])
     assert reasons == [PETSc.SNES.ConvergedReason.ITERATING] * 2 + [
         PETSc.SNES.ConvergedReason.DIVERGED_DTOL
     ]
-    reasons, _ = run_convergence_test([1.3, 0.29, 2.5e4, 2.3e6], divtol=-1.0)  # unlimited
+    reasons = run_convergence_test([1.3, 0.29, 2.5e4, 2.3e6], divtol=-1.0)  # unlimited
     assert reasons[2] == PETSc.SNES.ConvergedReason.ITERATING
 
 

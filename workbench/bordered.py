@@ -67,14 +67,6 @@ MUMPS_WORKSPACE_ERRORS = (-8, -9)
 # error also raises ICNTL(14) 4x: 200 -> 800 -> 3200 %).
 MAX_FACTOR_RETRIES = 2
 
-# Fail fast (with a Jacobian budget, ``enable_jacobian_reuse``): a solve whose residual is not
-# below its first one when its third fresh Jacobian is due has left Newton's basin. Measured
-# (full Newton steps; the reference cycle on 2 ranks, map points (1.5, 0.15) and (0.75, 0.2) on
-# 1): at that moment each of the 83 converged solves that got there had ||F|| <= 0.32 ||F_0||,
-# while 37 of the 95 failing ones had ||F|| >= ||F_0|| and spent 1-8 more fresh Jacobians (8 % of
-# all) before failing anyway.
-STAGNATION_JACOBIANS = 2
-
 
 @dataclass
 class SolverTimings:
@@ -214,7 +206,6 @@ class BorderedSystem:
         self._norms: list[float] = []  # residual norms of the current solve
         self._fresh: list[bool] = []  # per iteration: was the Jacobian rebuilt
         self._steps: list[float] = []  # per iteration: norm of the update taken
-        self._stagnated = False  # the current attempt stopped by the stagnation rule
 
         # Set by the owner of the physics (see workbench.problem.CavityProblem.attach).
         self.evaluate_residual: Callable[[PETSc.Vec], None] | None = None
@@ -266,8 +257,7 @@ class BorderedSystem:
             max_jacobians: Fail fast: declare divergence (DIVERGED_MAX_IT) when a solve needs
                 more fresh Jacobians than this, unless its last iteration still contracted by
                 ``ratio``, and at twice this in any case (``snes_max_it`` still bounds all
-                iterations); with a budget above :data:`STAGNATION_JACOBIANS`, also when the
-                residual is not below the first one where the third fresh Jacobian is due.
+                iterations).
         """
         self.reuse_ratio = float(ratio)
         self.max_jacobians = int(max_jacobians)
@@ -383,13 +373,12 @@ class BorderedSystem:
         self.timings.jacobian += time.perf_counter() - t0
 
     def _convergence_test(self, snes, its, norms):
-        """SNES's default test (atol, rtol, divtol, NaN) plus the fail-fast rules.
+        """SNES's default test (atol, rtol, divtol, NaN) plus the fail-fast budget of Jacobians.
 
-        The fail-fast rules: the budget of fresh Jacobians and :data:`STAGNATION_JACOBIANS`.
         As in SNES's own test, a residual above ``snes_divtol`` (10^4) times the first one is
-        divergence (DIVERGED_DTOL): Newton has left the basin (measured on the reference
-        cycle: a solve from 1.3 went to 2.5e4 in two iterations and on to 1e11 over eight
-        more fresh Jacobians before the Jacobian budget stopped it).
+        divergence (DIVERGED_DTOL), which this test had left out (measured on the reference
+        cycle: a solve retried as plain Newton went from 1.3 to 2.5e4 in two iterations and on
+        to 1e11 over eight more fresh Jacobians before the Jacobian budget stopped it).
         """
         fnorm = norms[2]
         self._norms.append(fnorm)
@@ -407,14 +396,6 @@ class BorderedSystem:
         if its > 0 and divtol > 0 and fnorm > divtol * self._norms[0]:
             return reason.DIVERGED_DTOL
         fresh = sum(self._fresh)
-        if (
-            self.max_jacobians > STAGNATION_JACOBIANS
-            and fresh == STAGNATION_JACOBIANS
-            and fnorm >= self._norms[0]
-            and not self._keep_jacobian()
-        ):
-            self._stagnated = True  # no decrease after two Newton steps and their chords
-            return reason.DIVERGED_MAX_IT
         if self.max_jacobians and fresh >= 2 * self.max_jacobians:
             # Twice the budget: Newton creeps (each fresh Jacobian contracts, none converges).
             return reason.DIVERGED_MAX_IT
@@ -536,7 +517,6 @@ class BorderedSystem:
         try:
             while True:
                 self._norms, self._fresh, self._steps = [], [], []
-                self._stagnated = False
                 self.snes.solve(None, self.x)
                 reason = self.snes.getConvergedReason()
                 its += self.snes.getIterationNumber()
@@ -568,8 +548,6 @@ class BorderedSystem:
         self.timings.iterations += its
         self.timings.solves += 1
         name = _REASONS.get(reason, str(reason))
-        if self._stagnated and not converged:
-            name += f" (no decrease after {STAGNATION_JACOBIANS} fresh Jacobians)"
         self.update_state(self.x)
         extra = {
             "jacobians": sum(self._fresh),
