@@ -7,6 +7,7 @@ curve).
 """
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -270,10 +271,10 @@ class CountsAlongAPath:
     def __init__(self, counts):
         self.counts = counts
         self.factorised = []  # the states factorised, in order
-        self.source = type("Source", (), {})()
-        self.source.state = type("State", (), {})()
-        self.source.state.x = type("X", (), {})()
-        self.source.pressure = type("P", (), {"value": 0.0})()
+        self.source = SimpleNamespace(
+            state=SimpleNamespace(x=SimpleNamespace(array=None)),
+            pressure=SimpleNamespace(value=0.0),
+        )
 
     def at(self, index: int):
         self.source.state.x.array = np.array([float(index)])

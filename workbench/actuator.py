@@ -742,11 +742,10 @@ def trace(
             counted = 0
             device = point.device if point.device in ("volume", "pressure", "gas") else "volume"
             if probe is not None:
-                # One assembly of K per state (with the mirror probe, or where the probe
-                # factorises); each probe applies its own Dirichlet rows and border.
+                # One assembly of K per state (where the mirror probe is due, or where the
+                # probe factorises); each probe applies its own Dirichlet rows and border.
                 field_block = None
-                anti_here = mirror_probe is not None and mirror_schedule.due(len(records))
-                if anti_here:
+                if mirror_probe is not None and mirror_schedule.due(len(records)):
                     field_block = assemble_unconstrained(problem, block)
                 n_neg = point.negative_pivots  # counted by the branch switcher, if it runs
                 if n_neg is None:  # the Newton solver's LDL^T, where it stands for the state
