@@ -238,8 +238,8 @@ def test_the_step_energy_check_tells_a_jump_between_branches_from_a_step_along_o
     # -0.0092 mm^3 at the snap-back fold converged from 8.748 onto 10.670 mbar, U -7.28e-3 mJ
     # against the trapezoid's -8.9e-6 mJ, and the cycle went on without the snap (H 12.5
     # instead of 15.2 %). Not flagged: a linear branch (the trapezoid exact) and a step of
-    # 0.7 of the way to a fold, p = p_f - b sqrt(V_f - V) (the fold guard's largest; the
-    # trapezoid off by 0.24 % of int p dV there).
+    # 0.7 of the way to a fold, p = p_f - b sqrt(V_f - V) (the fold guard's largest before
+    # session 29, now 0.5; the trapezoid off by 0.24 % of int p dV there).
     step = PathFollower._energy_mismatch  # (V, p, U) before and after the step
     u_landed = 0.0832033
     jump = step((282.4868, 8.748e-4, u_landed + 7.28e-3), (282.4776, 1.0670e-3, u_landed))

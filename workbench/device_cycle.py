@@ -91,7 +91,7 @@ class CycleSettings:
     min_step: float = 1e-3
     bisections: int = 4
     max_snaps: int = 6
-    fold_approach: float = 0.7
+    fold_approach: float = 0.5
     retrace: bool = True
     relaxation: RelaxationSettings = field(default_factory=RelaxationSettings)
 

@@ -69,7 +69,7 @@ class StepSettings:
     jump_floor: float = 0.05
     bridge_gas: bool = True
     fold_guard: bool = False
-    fold_approach: float = 0.7
+    fold_approach: float = 0.5
 
 
 def is_easy(system, result, easy_iterations: int, easy_jacobians: int) -> bool:
