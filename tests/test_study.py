@@ -185,14 +185,14 @@ def test_refine_keeps_the_point_and_validates_the_refined_scene(tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "measured_s"),
     [
-        # Session 20, this 2-core machine, 1 rank beside another run (as a sweep's two
+        # Session 30, this 2-core machine, 1 rank beside another run (as a sweep's two
         # groups), the volume cycle, mirror probe off (the model's coefficient comes from the
-        # first, the shell's factor from the last; the others are its predictions: 440.0 s
-        # predicted -6 %, 324.4 s -2 %).
-        (["mesh.size=0.5"], 202.9),
-        (["mesh.size=0.4"], 324.4),
-        (["mesh.size=0.35"], 440.0),
-        (["mesh.size=0.5", "model.formulation='shell'"], 72.4),
+        # first, the shell's factor from the last; the others are its predictions: 147.7 s
+        # predicted -1 %, 210.0 s -10 %).
+        (["mesh.size=0.5"], 99.4),
+        (["mesh.size=0.4"], 147.7),
+        (["mesh.size=0.35"], 210.0),
+        (["mesh.size=0.5", "model.formulation='shell'"], 36.4),
     ],
 )
 def test_the_cost_model_predicts_measured_cycle_times(overrides, measured_s):
@@ -204,6 +204,6 @@ def test_the_cost_model_predicts_measured_cycle_times(overrides, measured_s):
 
     scene = load_scene("studies/scenes/eccentric_dome.toml", [*overrides, "stability.mirror=false"])
     assert estimate_cost(scene) == pytest.approx(measured_s, rel=0.15)
-    # The mirror probe (a second LDL^T per state) makes a point dearer.
+    # The mirror probe (a second LDL^T at every second state) makes a point dearer.
     with_probe = load_scene("studies/scenes/eccentric_dome.toml", overrides)
     assert estimate_cost(with_probe) > 1.1 * estimate_cost(scene)

@@ -375,15 +375,16 @@ def validate_scene(scene: dict) -> None:
 # 5581; 0.35 -> 7191; 0.3 -> 9486: the estimate is 6-8 % high below 0.5). C is calibrated on
 # the finished points of a sweep (see workbench.sweep); this default is the reference scene's
 # volume cycle with the solid at size 0.5, one rank beside another (as two groups of a sweep
-# run), the mirror probe off: session 20 (the unloading takes the loading's states on its
-# branch), 202.9 s (size 0.4 324.4 s, 0.35 440.0 s: with the estimated cells q = 1 predicts
-# them -2 % and -6 %; session 19: 256.4, 374.8, 534.8 s). The shell's cycle takes 0.36 of
-# the solid's at size 0.5 (72.4 s); the mirror probe (its own LDL^T per state) adds ~20 %
-# (session 17's share; session 20 on 2 ranks: 39 of 219 s).
+# run), the mirror probe off: session 30 (fold_approach 0.5), 99.4 s (size 0.4 147.7 s, 0.35
+# 210.0 s, run in the same quarter-hour: with the estimated cells q = 1 predicts them -1 % and
+# -10 %; two more runs at 0.5 took 81.7 and 84.0 s, this machine's spread; session 20: 202.9,
+# 324.4, 440.0 s). The shell's cycle takes 0.36 of the solid's at size 0.5 (36.4 s beside the
+# solid's; session 20: 72.4 s); the mirror probe (its LDL^T at every second state) adds 12 %
+# (94.2 against 84.0 s, the two run side by side; 20 % before its stride).
 COST_PER_CELL_POWER = 1.0
-DEFAULT_COST_COEFFICIENT = 202.9 / 3797.0**COST_PER_CELL_POWER
+DEFAULT_COST_COEFFICIENT = 99.4 / 3797.0**COST_PER_CELL_POWER
 SHELL_COST_FACTOR = 0.36
-MIRROR_PROBE_COST_FACTOR = 1.2
+MIRROR_PROBE_COST_FACTOR = 1.12
 
 
 def cost_model(scene: dict) -> float:
