@@ -459,6 +459,38 @@ def test_a_residual_past_the_divergence_tolerance_stops_newton():
     assert reasons[2] == PETSc.SNES.ConvergedReason.ITERATING
 
 
+@pytest.mark.mpi
+def test_anderson_mixing_of_chord_iterations_saves_jacobians_and_reaches_the_same_state(comm):
+    # One step of the sphere (mixed P2-P1, kappa/mu = 1000) from rest, volume control,
+    # Jacobian reuse 0.5 and at most 5 fresh Jacobians, as the actuator's scene solves. The
+    # chord iterations mixed over 3 iterates (Anderson) reach the same state (the pressure to
+    # 1e-9, measured 3e-12) with fewer fresh Jacobians or iterations: to 3 V0 5 -> 3 fresh
+    # Jacobians (10 -> 11 iterations), to 1.3 V0 9 -> 7 iterations (2 fresh Jacobians each;
+    # measured on 1 rank). Also under mpirun -n 2.
+    counts = {}
+    for target in (1.3, 3.0):
+        for depth in (0, 3):
+            problem, _ = build_problem(comm, SphereCase(size=0.4, formulation="mixed"))
+            problem.system.enable_jacobian_reuse(0.5, 5, anderson_depth=depth)
+            problem.control = VolumeControl(target=target * V0)
+            result = problem.solve()
+            assert result.converged
+            assert problem.cavity_volume() == pytest.approx(target * V0, rel=1e-9)
+            counts[target, depth] = (
+                result.extra["jacobians"],
+                result.iterations,
+                problem.cavity_pressure(),
+            )
+        (plain_lu, plain_its, plain_p), (mixed_lu, mixed_its, mixed_p) = (
+            counts[target, 0],
+            counts[target, 3],
+        )
+        assert mixed_p == pytest.approx(plain_p, rel=1e-9)
+        assert mixed_lu <= plain_lu and mixed_its <= plain_its + 1
+    assert counts[3.0, 3][0] <= counts[3.0, 0][0] - 2
+    assert counts[1.3, 3][1] <= counts[1.3, 0][1] - 2
+
+
 def test_a_failed_factorisation_is_named_and_the_solver_recovers(comm):
     # MUMPS refusing the factorisation (ICNTL(23) = 1 MB of working memory: INFOG(1) = -19)
     # fails the solve with PETSc's and MUMPS' reason, after two retries with a fresh analysis;

@@ -239,13 +239,20 @@ def test_the_step_energy_check_tells_a_jump_between_branches_from_a_step_along_o
     # against the trapezoid's -8.9e-6 mJ, and the cycle went on without the snap (H 12.5
     # instead of 15.2 %). Not flagged: a linear branch (the trapezoid exact) and a step of
     # 0.7 of the way to a fold, p = p_f - b sqrt(V_f - V) (the fold guard's largest before
-    # session 29, now 0.5; the trapezoid off by 0.24 % of int p dV there).
+    # session 29, now 0.5; the trapezoid off by 0.24 % of int p dV there). Flagged since
+    # session 31 (ENERGY_MISMATCH 0.25, was 0.5): a step across a narrow volume fold (map
+    # point s = 0.75, t = 0.15 with Anderson-mixed chord iterations: V - V0 = 22.34 -> 28.21
+    # mm^3, 4.311 -> 2.568 mbar, U up by 1.145e-3 mJ against int p dV 2.020e-3 mJ: 0.43),
+    # where the cycle has a snap (at 24.6 mm^3, 6.8e-4 mJ released).
     step = PathFollower._energy_mismatch  # (V, p, U) before and after the step
     u_landed = 0.0832033
     jump = step((282.4868, 8.748e-4, u_landed + 7.28e-3), (282.4776, 1.0670e-3, u_landed))
     assert jump is not None
     assert jump[0] == pytest.approx(-7.28e-3, rel=1e-9)
     assert jump[1] == pytest.approx(-8.93e-6, rel=1e-3)
+    u_far = 0.0117182
+    narrow = step((187.7492, 4.311e-4, u_far - 1.145e-3), (193.6225, 2.568e-4, u_far))
+    assert narrow is not None and narrow[1] == pytest.approx(2.020e-3, rel=1e-3)
     k, v_rest = 2e-4, 165.0  # linear branch p = k (V - V_rest), U = k (V - V_rest)^2 / 2
     branch = [(v, k * (v - v_rest), 0.5 * k * (v - v_rest) ** 2) for v in (200.0, 240.0)]
     assert step(*branch) is None

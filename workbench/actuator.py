@@ -127,6 +127,8 @@ class ActuatorSettings:
         jacobian_reuse: Rebuild the Jacobian only when the residual contracts by less than
             this factor per iteration (``[solver] jacobian_reuse``; 0 = plain Newton).
         max_jacobians: Fail fast: a step needing more fresh Jacobians is cut (0 = no limit).
+        anderson_depth: Anderson mixing of the chord iterations over this many previous
+            iterates (``[solver] anderson_depth``; 0 = plain chord iterations).
         fields: Write displacement fields (VTX .bp) for ParaView.
         frames: Store vertex displacements for pictures (``fields.nc``).
         error_estimate: Also run a coarser mesh and report Richardson error estimates.
@@ -162,6 +164,7 @@ class ActuatorSettings:
     petsc: dict = field(default_factory=dict)
     jacobian_reuse: float = 0.0
     max_jacobians: int = 0
+    anderson_depth: int = 0
     fields: bool = True
     frames: bool = True
     error_estimate: bool = False
@@ -266,7 +269,7 @@ class ActuatorSettings:
         check_range("path.max_step", path.max_step, 0.0, 1e3, low_open=True)
         check_range("path.max_steps", path.max_steps, 1, 100000)
         solver = scene.get("solver", {})
-        check_keys("solver", solver, ["petsc", "jacobian_reuse", "max_jacobians"])
+        check_keys("solver", solver, ["petsc", "jacobian_reuse", "max_jacobians", "anderson_depth"])
         outputs = scene.get("outputs", {})
         check_keys("outputs", outputs, ["fields", "frames"])
         fidelity = scene.get("fidelity", {})
@@ -330,6 +333,9 @@ class ActuatorSettings:
             ),
             max_jacobians=int(
                 check_range("solver.max_jacobians", solver.get("max_jacobians", 0), 0, 1000)
+            ),
+            anderson_depth=int(
+                check_range("solver.anderson_depth", solver.get("anderson_depth", 0), 0, 20)
             ),
             fields=bool(outputs.get("fields", True)),
             frames=bool(outputs.get("frames", True)),
@@ -521,10 +527,12 @@ class ActuatorModel:
         self._p1 = None
 
     def enable_jacobian_reuse(self) -> None:
-        """Apply the scene's ``[solver]`` Jacobian reuse and fail-fast settings (if any)."""
+        """Apply the scene's ``[solver]`` Jacobian reuse, fail-fast and mixing settings (if any)."""
         s = self.settings
         if s.jacobian_reuse > 0.0 or s.max_jacobians:
-            self.problem.system.enable_jacobian_reuse(s.jacobian_reuse, s.max_jacobians)
+            self.problem.system.enable_jacobian_reuse(
+                s.jacobian_reuse, s.max_jacobians, s.anderson_depth
+            )
 
     def sync_displacement(self) -> None:
         """Copy the displacement part of the state into :attr:`u`."""

@@ -26,7 +26,9 @@ with the last factorisation (a chord iteration) only a residual and two triangul
 15x less on the actuator. The
 Jacobian is rebuilt when the residual contracts by less than a factor ``ratio`` per iteration,
 so the iteration is Newton where it needs to be and a chord method where the old factorisation
-still contracts; the converged state satisfies the same residual tolerance either way.
+still contracts; the converged state satisfies the same residual tolerance either way. The
+chord iterations can be accelerated by Anderson mixing (``anderson_depth``; measured in the
+README, "Speed: the actuator scene").
 """
 
 from __future__ import annotations
@@ -203,6 +205,8 @@ class BorderedSystem:
         self.reuse_ratio = 0.0  # 0: a fresh Jacobian every iteration (plain Newton)
         self._symmetric = False  # the current solve's Jacobian is factorised by LDL^T
         self.max_jacobians = 0
+        self.anderson_depth = 0  # Anderson mixing of the chord iterations (0: off)
+        self._mixing_history: list[tuple[np.ndarray, np.ndarray]] = []  # (x_i, f_i) since J_0
         self._norms: list[float] = []  # residual norms of the current solve
         self._fresh: list[bool] = []  # per iteration: was the Jacobian rebuilt
         self._steps: list[float] = []  # per iteration: norm of the update taken
@@ -247,7 +251,9 @@ class BorderedSystem:
             new_cols[new_indptr[self.n_owned] :] = np.arange(N + 1)
         return new_indptr, new_cols
 
-    def enable_jacobian_reuse(self, ratio: float, max_jacobians: int) -> None:
+    def enable_jacobian_reuse(
+        self, ratio: float, max_jacobians: int, anderson_depth: int = 0
+    ) -> None:
         """Keep the last factorisation while it contracts the residual (see module docstring).
 
         Args:
@@ -258,10 +264,50 @@ class BorderedSystem:
                 more fresh Jacobians than this, unless its last iteration still contracted by
                 ``ratio``, and at twice this in any case (``snes_max_it`` still bounds all
                 iterations).
+            anderson_depth: Anderson mixing of the chord iterations over this many previous
+                iterates (0: plain chord iterations; see :meth:`_mix_chord_update`).
         """
         self.reuse_ratio = float(ratio)
         self.max_jacobians = int(max_jacobians)
         self.snes.setConvergenceTest(self._convergence_test)
+        self.anderson_depth = int(anderson_depth)
+        self.snes.setLineSearchPreCheck(self._mix_chord_update if self.anderson_depth else None)
+
+    def _mix_chord_update(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        r"""Anderson mixing of a chord iteration: its update ``y`` (x -> x - y) replaced in place.
+
+        The chord iterations with the factorisation of J_0 = J(x_0) are the fixed-point
+        iteration x_{k+1} = g(x_k), g(x) = x - J_0^{-1} F(x), whose residual f_k = g(x_k) - x_k
+        = -y_k is the update SNES's linear solve returned. Anderson's mixing (type II, as Walker
+        and Ni, SIAM J. Numer. Anal. 49, 2011) over the last m iterates since J_0:
+
+            gamma = argmin || f_k - dF gamma ||_2,   dF = [f_{i+1} - f_i],  dX = [x_{i+1} - x_i]
+            x_{k+1} = x_k + f_k - (dX + dF) gamma,   i.e.  y <- y + (dX + dF) gamma
+
+        (m <= :attr:`anderson_depth`; for a linear F this is GMRES on J_0^{-1} F, so the chord
+        iterations converge like a Krylov method preconditioned by the old factorisation, at the
+        price of m dot products per iteration). A fresh Jacobian starts a new history (g
+        changes) and its own iteration is plain Newton. The converged state satisfies the same
+        tolerances: only the iterates between differ. Collective (one allreduce of the m x m
+        least-squares system).
+        """
+        fresh = bool(self._fresh) and self._fresh[-1]
+        if fresh or not self._fresh:
+            self._mixing_history = []
+        history = self._mixing_history
+        history.append((x.getArray(readonly=True).copy(), -y.getArray(readonly=True)))
+        if len(history) > self.anderson_depth + 1:
+            history.pop(0)
+        if len(history) < 2:
+            return
+        x_k = np.array([h[0] for h in history])
+        f_k = np.array([h[1] for h in history])
+        dX, dF = np.diff(x_k, axis=0), np.diff(f_k, axis=0)
+        gram = self.comm.allreduce(dF @ dF.T, op=MPI.SUM)
+        rhs = self.comm.allreduce(dF @ f_k[-1], op=MPI.SUM)
+        gamma = np.linalg.lstsq(gram, rhs, rcond=1e-10)[0]
+        if np.all(np.isfinite(gamma)):  # (the same on every rank: from the reduced system)
+            y.setArray(-f_k[-1] + gamma @ (dX + dF))
 
     # -- helpers used by the physics --------------------------------------------------------
 

@@ -49,6 +49,7 @@ OPTIONAL_SETTINGS = {
     "snap.fold_overshoot": float,
     "cycle.retrace": bool,
     "stability.mirror_stride": int,
+    "solver.anderson_depth": int,
 }
 """Settings with a default that scene files need not list (``--set``, a study's ``[study.set]``,
 axes, derived and refined settings may add them), with the type of their values: a key added to

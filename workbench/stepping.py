@@ -161,6 +161,13 @@ def _extrapolate_with_slopes(
 # failed short of it.
 FOLD_LOCATED = 10.0
 
+# A converged step whose stored-energy change and trapezoidal int p dV differ by more than this
+# fraction of the larger ended on another branch (a jump across a fold). Measured on map point
+# (s, t) = (0.75, 0.15): ordinary steps 0.014 at most (0.17 over session 30's seven runs); a
+# step across the narrow volume fold at V - V0 = 24.6 mm^3 (0.0007 mJ released), which
+# Anderson-mixed chord iterations converge across, 0.43 (0.5 until session 31 let it through).
+ENERGY_MISMATCH = 0.25
+
 
 @dataclass
 class FoldEstimate:
@@ -279,13 +286,13 @@ class PathFollower:
         Along one equilibrium branch dU = p dV, so U_1 - U_0 equals the trapezoidal rule's
         0.5 (p_0 + p_1)(V_1 - V_0) up to its error, O(dV^3 p''), a small fraction of either;
         a step that ends on another branch changes U by the energy a jump between them would
-        release as well. Disagreement: more than half the larger of the two (and more than
-        1e-6 of U, round-off).
+        release as well. Disagreement: more than :data:`ENERGY_MISMATCH` of the larger of the
+        two (and more than 1e-6 of U, round-off).
         """
         (v0, p0, u0), (v1, p1, u1) = before, after
         du, trapezoid = u1 - u0, 0.5 * (p0 + p1) * (v1 - v0)
         mismatch = abs(du - trapezoid)
-        if mismatch > max(0.5 * max(abs(du), abs(trapezoid)), 1e-6 * abs(u1), 1e-15):
+        if mismatch > max(ENERGY_MISMATCH * max(abs(du), abs(trapezoid)), 1e-6 * abs(u1), 1e-15):
             return du, trapezoid
         return None
 
