@@ -289,8 +289,11 @@ class BorderedSystem:
         price of m dot products per iteration). A fresh Jacobian starts a new history (g
         changes) and its own iteration is plain Newton. The converged state satisfies the same
         tolerances: only the iterates between differ. Collective (one allreduce of the m x m
-        least-squares system).
+        least-squares system). A snap's pseudo-time flow runs without it
+        (:func:`workbench.relaxation.relax`).
         """
+        if not self.anderson_depth:  # (switched off for a while, e.g. in a snap's flow)
+            return
         fresh = bool(self._fresh) and self._fresh[-1]
         if fresh or not self._fresh:
             self._mixing_history = []

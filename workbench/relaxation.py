@@ -386,6 +386,10 @@ def relax(
 
     n_local = len(problem.state.x.array)
     recent = deque([x.copy()], maxlen=RECENT_STEPS)  # the last accepted states (diagnosis)
+    # Plain chord iterations in the flow: its steps are solved to step_rtol only, so where they
+    # stop depends on the iterates, and with Anderson-mixed ones the first loading snap of map
+    # point (s, t) = (0.75, 0.25) did not land (stuck at sigma = 187; it lands without them).
+    anderson_depth, system.anderson_depth = system.anderson_depth, 0
     try:
         for steps in range(1, settings.max_steps + 1):
             x_k = problem.get_state()
@@ -518,6 +522,7 @@ def relax(
                 problem.set_state(x_flow)
     finally:
         back_at_snap(None)  # whatever happened
+        system.anderson_depth = anderson_depth
     term.shift.value = 0.0
     step_tolerances(False)
     problem.invalidate()
