@@ -13,6 +13,7 @@ SCENE = "studies/scenes/eccentric_dome.toml"
 def test_reference_scene_resolves():
     s = ActuatorSettings.from_scene(load_scene(SCENE))
     assert s.geometry.s == 2.0
+    assert (s.jacobian_reuse, s.max_jacobians, s.anderson_depth) == (0.5, 5, 3)
     assert s.material.mu == pytest.approx(0.68)
     assert s.variant in ("half", "full")
 
@@ -46,6 +47,7 @@ def test_reference_scene_resolves():
         ("material.split='flory'", "material.split"),
         ("stability.mirror='always'", "stability.mirror"),
         ("stability.mirror_stride=0", "stability.mirror_stride = 0 is outside the valid range"),
+        ("solver.anderson_depth=50", "solver.anderson_depth = 50 is outside the valid range"),
     ],
 )
 def test_bad_values_are_named(override, message):
